@@ -1,0 +1,1 @@
+"""Drive emulator: a DC motor with stick-slip friction behind the sarcd CAN frames."""

@@ -1,0 +1,91 @@
+"""The DC motor of eq. (4), J q'' + B q' + tau_f = i, with exact stick-slip switching.
+
+Slipping is integrated with Heun's method with the friction direction fixed over a step. A step
+in which the velocity would cross zero is split at the crossing (found by linear interpolation):
+there the motor sticks if the applied current is within the breakaway level at that position,
+or slips on in the direction of the current. No Karnopp band is needed, and the sticking time
+does not depend on the step size (tested).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from drive_emulator.friction import FrictionParams, breakaway, slipping
+from sarcd.schema import option
+
+
+@dataclass(frozen=True)
+class MotorParams:
+    """Rigid-body parameters, in the paper's units (divided by the torque constant)."""
+
+    J: float = option(2.0, unit="A s^2/rad", gt=0.0, doc="inertia J = J_m / k_m")
+    B: float = option(10.0, unit="A s/rad", ge=0.0, doc="back-emf damping B = k_b / R")
+    friction: FrictionParams = option(FrictionParams(), doc="stick-slip friction")
+
+
+class Motor:
+    """Motor state (q, q') advanced by fixed sub-steps under a held current."""
+
+    def __init__(self, params: MotorParams, q0: float = 0.0, v0: float = 0.0) -> None:
+        self.p = params
+        self.q = q0
+        self.v = v0
+        self.decelerating = False
+        self.current = 0.0
+
+    def _accel(self, q: float, v: float, i: float, s: float) -> float:
+        p = self.p
+        f = p.friction
+        tau_e, t0 = f.tau_e, f.T0
+        if self.decelerating and f.hysteresis.enabled:
+            tau_e, t0 = f.hysteresis.tau_e_decel, f.hysteresis.T0_decel
+        speed = s * v if s * v > 0.0 else 0.0
+        level = breakaway(f, q) - tau_e * (1.0 - math.exp(-t0 * speed))
+        return (i - (p.B + f.k_vis) * v - s * level) / p.J
+
+    def step(self, h: float, i: float) -> None:
+        """Advance by h seconds with current i applied."""
+        self.current = i
+        for _ in range(3):  # at most: slip to a stop, break away the other way
+            h = self._step(h, i)
+            if h <= 0.0:
+                return
+
+    def _step(self, h: float, i: float) -> float:
+        """One integration segment; returns the time left after a velocity reversal."""
+        q, v = self.q, self.v
+        if v == 0.0:
+            if abs(i) <= breakaway(self.p.friction, q):
+                return 0.0
+            s = math.copysign(1.0, i)
+        else:
+            s = math.copysign(1.0, v)
+        a1 = self._accel(q, v, i, s)
+        vp = v + h * a1
+        a2 = self._accel(q + h * v, vp, i, s)
+        vn = v + 0.5 * h * (a1 + a2)
+        if s * vn > 0.0:
+            self.decelerating = s * (vn - v) < 0.0
+            self.q = q + 0.5 * h * (v + vn)
+            self.v = vn
+            return 0.0
+        # The velocity reaches zero inside this segment: stop exactly there.
+        tc = h * v / (v - vn) if v != vn else 0.0
+        self.q = q + 0.5 * v * tc
+        self.v = 0.0
+        self.decelerating = False
+        return h - tc if tc > 0.0 else 0.0
+
+    @property
+    def stuck(self) -> bool:
+        return self.v == 0.0 and abs(self.current) <= breakaway(self.p.friction, self.q)
+
+    @property
+    def friction(self) -> float:
+        """Friction torque now: equal to the applied current while stuck."""
+        if self.v == 0.0:
+            fs = breakaway(self.p.friction, self.q)
+            return max(-fs, min(fs, self.current))
+        return slipping(self.p.friction, self.q, self.v, self.decelerating)

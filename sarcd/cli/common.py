@@ -1,0 +1,41 @@
+"""What every sarcd command shares: exit codes, logging to stderr, JSON output."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+from typing import Any
+
+from sarcd import __version__
+
+EXIT_OK, EXIT_RUNTIME, EXIT_USAGE = 0, 1, 2
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse with --version and the project's epilog about exit codes."""
+
+    def __init__(self, prog: str, description: str, **kw: Any) -> None:
+        super().__init__(prog=prog, description=description,
+                         formatter_class=argparse.RawDescriptionHelpFormatter,
+                         epilog=kw.pop("epilog", "") + "\n\nexit codes: 0 ok, 1 runtime error, "
+                         "2 usage or configuration error", **kw)
+        self.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+        self.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+
+
+def setup_logging(verbose: bool = False) -> None:
+    """One line per event on stderr with a level prefix (journald maps <N> prefixes)."""
+    logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO, stream=sys.stderr,
+                        format="%(levelname)s %(name)s: %(message)s", force=True)
+
+
+def write_json(target: str, data: Any) -> None:
+    """Write JSON to a file, or to stdout for ``-``."""
+    text = json.dumps(data, indent=2, sort_keys=True, allow_nan=True)
+    if target == "-":
+        sys.stdout.write(text + "\n")
+    else:
+        Path(target).write_text(text + "\n")

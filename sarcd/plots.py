@@ -1,0 +1,124 @@
+"""Paper-style figures (Figs. 3-10) from a record, for sarc-sim, sarcd and sarcdump records alike.
+
+Figures that need the plant's truth (friction, |omega|) are drawn only when the record has it.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+Cols = dict[str, np.ndarray]
+
+
+def _has(cols: Cols, name: str) -> bool:
+    return name in cols and len(cols[name]) > 0 and not np.isnan(cols[name]).all()
+
+
+def _save(fig: plt.Figure, path: Path, written: list[Path]) -> None:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    written.append(path)
+
+
+def _pair(cols: Cols, actual: str, desired: str, ylabel: str, title: str, path: Path,
+          written: list[Path], tmax: float | None = None) -> None:
+    t = cols["t"]
+    m = t <= tmax if tmax is not None else slice(None)
+    fig, ax = plt.subplots(figsize=(8, 4))
+    ax.plot(t[m], cols[desired][m], ":", color="k", lw=1.5, label="desired")
+    ax.plot(t[m], cols[actual][m], "-", color="C0", lw=1.2, label="actual")
+    ax.set(xlabel="time (s)", ylabel=ylabel, title=title)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best")
+    _save(fig, path, written)
+
+
+def render(cols: Cols, outdir: str | Path, *, label: str = "SARC",
+           truth: dict[str, float] | None = None, pd_cols: Cols | None = None) -> list[Path]:
+    """Write the figures into ``outdir``; returns the files written."""
+    out = Path(outdir)
+    out.mkdir(parents=True, exist_ok=True)
+    written: list[Path] = []
+    t = cols["t"]
+    if pd_cols is not None:
+        _pd_figure(pd_cols, out / "fig03_pd_sticking.png", written)
+    _pair(cols, "q", "qd", "position (rad)", f"Fig. 4: {label} position",
+          out / "fig04_position.png", written)
+    zoom = min(float(t[-1]), 2.0) if len(t) else None
+    _pair(cols, "q", "qd", "position (rad)", f"Fig. 5: {label} position, first {zoom:g} s",
+          out / "fig05_position_zoom.png", written, tmax=zoom)
+    vel = "qdot_true" if _has(cols, "qdot_true") else "qdot"
+    _pair(cols, vel, "qd_dot", "velocity (rad/s)", f"Fig. 6: {label} velocity",
+          out / "fig06_velocity.png", written)
+    _pair(cols, vel, "qd_dot", "velocity (rad/s)", f"Fig. 7: {label} velocity, first {zoom:g} s",
+          out / "fig07_velocity_zoom.png", written, tmax=zoom)
+
+    fig, ax = plt.subplots(figsize=(8, 4))
+    ax.plot(t, cols["i"], ":", color="C1", lw=1.2, label="applied current i")
+    if _has(cols, "friction"):
+        ax.plot(t, cols["friction"], "-", color="C0", lw=1.2, label="friction torque")
+    ax.set(xlabel="time (s)", ylabel="torque as current (A)",
+           title="Fig. 8: friction torque and applied torque")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best")
+    _save(fig, out / "fig08_friction_torque.png", written)
+
+    if _has(cols, "J_hat"):
+        fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+        names = (("J_hat", "J^ (A s²/rad)", "J"), ("B_plus_kvis_hat", "(B+k_vis)^ (A s/rad)",
+                 "B_plus_kvis"), ("tau_st_hat", "τ_st^ (A)", "tau_st"))
+        for ax, (col, ylabel, key) in zip(axes, names, strict=True):
+            ax.plot(t, cols[col], color="C0", label="estimate")
+            if truth and key in truth:
+                ax.axhline(truth[key], color="k", ls="--", lw=1, label=f"true {truth[key]:g}")
+            ax.set_ylabel(ylabel)
+            ax.grid(alpha=0.3)
+            ax.legend(loc="best")
+        axes[0].set_title("Fig. 9: parameter adaptation")
+        axes[-1].set_xlabel("time (s)")
+        _save(fig, out / "fig09_adaptation.png", written)
+
+        fig, ax = plt.subplots(figsize=(8, 4))
+        if _has(cols, "omega_abs"):
+            ax.plot(t, cols["omega_abs"], ":", color="C1", lw=1.2, label="|ω| uncancelled residual")
+        ax.plot(t, cols["rho_hat"], "-", color="C0", lw=1.2, label="ρ^ bounding function")
+        ax.set(xlabel="time (s)", ylabel="torque as current (A)",
+               title="Fig. 10: upper-bounding function and residual")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="best")
+        _save(fig, out / "fig10_rho_vs_omega.png", written)
+
+    fig, ax = plt.subplots(figsize=(8, 4))
+    err = np.abs(cols["q"] - cols["qd"])
+    ax.semilogy(t, np.maximum(err, 1e-9), color="C0", lw=0.8, label=f"|e| {label}")
+    if pd_cols is not None:
+        pe = np.abs(pd_cols["q"] - pd_cols["qd"])
+        ax.semilogy(pd_cols["t"], np.maximum(pe, 1e-9), color="C3", lw=0.8, label="|e| PD")
+    ax.set(xlabel="time (s)", ylabel="|q - qd| (rad)", title="Tracking error (log scale)")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(loc="best")
+    _save(fig, out / "tracking_error_log.png", written)
+    return written
+
+
+def _pd_figure(cols: Cols, path: Path, written: list[Path]) -> None:
+    t = cols["t"]
+    fig, ax = plt.subplots(figsize=(8, 4))
+    ax.plot(t, cols["qd"], ":", color="k", lw=1.5, label="desired")
+    ax.plot(t, cols["q"], "-", color="C3", lw=1.2, label="actual (PD)")
+    if _has(cols, "qdot_true"):
+        stuck = cols["qdot_true"] == 0.0
+        lo, hi = float(np.min(cols["qd"])), float(np.max(cols["qd"]))
+        ax.fill_between(t, lo, hi, where=stuck, color="C3", alpha=0.12, label="stuck")
+    ax.set(xlabel="time (s)", ylabel="position (rad)",
+           title="Fig. 3: PD control sticks at velocity reversals")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best")
+    _save(fig, path, written)

@@ -1,0 +1,70 @@
+"""The time-series record: one row per control cycle, written as CSV by sarc-sim and sarcd.
+
+Columns (units): t (s), qd (rad), qd_dot (rad/s), q (rad, as the controller measured it),
+qdot (rad/s, as measured), i (A, commanded after the clamp), e (rad), r (rad/s), rho_hat (A),
+J_hat, B_plus_kvis_hat, tau_st_hat, psi1..psi4 (estimates), stuck (0/1, the controller's view),
+saturated (0/1), and, only where the truth is known (the simulator; empty in sarcd):
+q_true (rad), qdot_true (rad/s), friction (A), omega_abs (A, |residual| of eq. 14).
+"""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+
+COLUMNS = ("t", "qd", "qd_dot", "q", "qdot", "i", "e", "r", "rho_hat", "J_hat",
+           "B_plus_kvis_hat", "tau_st_hat", "psi1", "psi2", "psi3", "psi4", "stuck", "saturated",
+           "q_true", "qdot_true", "friction", "omega_abs")
+
+ESTIMATE_COLUMNS = {"J": "J_hat", "B_plus_kvis": "B_plus_kvis_hat", "tau_st": "tau_st_hat",
+                    "psi1": "psi1", "psi2": "psi2", "psi3": "psi3", "psi4": "psi4"}
+
+
+class Recorder:
+    """Collects rows in memory (cheap per cycle) and hands them out as columns."""
+
+    def __init__(self) -> None:
+        self.rows: list[tuple[float, ...]] = []
+
+    def add(self, row: tuple[float, ...]) -> None:
+        self.rows.append(row)
+
+    def columns(self) -> dict[str, np.ndarray]:
+        if not self.rows:
+            return {c: np.zeros(0) for c in COLUMNS}
+        data = np.asarray(self.rows, dtype=float)
+        return {c: data[:, k] for k, c in enumerate(COLUMNS)}
+
+
+def write_csv(path: str | Path, cols: dict[str, np.ndarray]) -> None:
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(COLUMNS)
+        data = np.column_stack([cols[c] for c in COLUMNS])
+        for row in data:
+            w.writerow(["" if np.isnan(x) else f"{x:.9g}" for x in row])
+
+
+def read_csv(path: str | Path) -> dict[str, np.ndarray]:
+    """Read a record; raises ValueError naming the line on a malformed row."""
+    with open(path, newline="") as fh:
+        reader = csv.reader(fh)
+        try:
+            header = next(reader)
+        except StopIteration:
+            raise ValueError(f"{path}: empty file, expected a header row") from None
+        missing = [c for c in ("t", "qd", "q", "qdot", "i") if c not in header]
+        if missing:
+            raise ValueError(f"{path}:1: header lacks columns {missing}")
+        rows = []
+        for n, row in enumerate(reader, start=2):
+            if len(row) != len(header):
+                raise ValueError(f"{path}:{n}: expected {len(header)} fields, got {len(row)}")
+            try:
+                rows.append([float(x) if x != "" else np.nan for x in row])
+            except ValueError as exc:
+                raise ValueError(f"{path}:{n}: {exc}") from None
+    data = np.asarray(rows, dtype=float).reshape(-1, len(header))
+    return {c: data[:, k] for k, c in enumerate(header)}

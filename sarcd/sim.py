@@ -1,0 +1,131 @@
+"""Offline closed loop: plant + sampler + law, no bus, as fast as the CPU allows.
+
+The plant comes from ``drive_emulator`` and the law from ``sarcd.control``: the same code the
+emulator node and the daemon run, so any difference between them is the bus's.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from drive_emulator.friction import residual
+from drive_emulator.plant import Plant, PlantParams
+from sarcd import trajectory
+from sarcd.control import Controller, PDController, PDParams, SarcController, SarcParams
+from sarcd.control.sarc import PAPER_SAFEGUARDS
+from sarcd.record import Recorder
+from sarcd.schema import ConfigError, build, option
+from sarcd.units import position_from_counts
+
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
+NAMED_SCENARIOS = {"paper": CONFIG_DIR / "paper.yaml"}
+
+
+@dataclass(frozen=True)
+class Scenario:
+    duration: float = option(10.0, unit="s", gt=0.0, doc="simulated time")
+    mode: str = option("sampled", choices=("sampled", "continuous"),
+                       doc="sampled: control at control_rate_hz on encoder counts and the "
+                           "drive's velocity; continuous: control at every plant step on the "
+                           "true state")
+    control_rate_hz: float = option(1000.0, unit="Hz", ge=10.0, le=20000.0,
+                                    doc="controller rate in sampled mode")
+    controller: str = option("sarc", choices=("sarc", "pd"), doc="which law runs")
+    preset: str = option("default", choices=("default", "paper"),
+                         doc="paper: SARC safeguards off, as printed (stuck band kept)")
+    plant: PlantParams = option(PlantParams(), doc="the simulated drive")
+    sarc: SarcParams = option(SarcParams(), doc="SARC law")
+    pd: PDParams = option(PDParams(), doc="PD baseline")
+    trajectory: trajectory.TrajectorySpec = option(trajectory.PAPER, doc="reference")
+
+
+def load_scenario(name_or_path: str) -> Scenario:
+    path = NAMED_SCENARIOS.get(name_or_path, Path(name_or_path))
+    source = str(path)
+    try:
+        data = yaml.safe_load(Path(path).read_text())
+    except OSError as exc:
+        raise ConfigError(source, "", f"cannot read: {exc.strerror}") from None
+    except yaml.YAMLError as exc:
+        raise ConfigError(source, "", f"not valid YAML: {exc}") from None
+    return scenario_from_dict(data, source)
+
+
+def scenario_from_dict(data: Any, source: str = "<scenario>") -> Scenario:
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(source, "", "expected a mapping at the top level")
+    data = dict(data)
+    traj = trajectory.parse(data.pop("trajectory"), source) if "trajectory" in data else None
+    scn = build(Scenario, data, source)
+    return replace(scn, trajectory=traj) if traj is not None else scn
+
+
+def with_preset(scn: Scenario) -> Scenario:
+    if scn.preset != "paper":
+        return scn
+    g = scn.sarc.safeguards
+    paper = replace(PAPER_SAFEGUARDS, stuck_velocity=g.stuck_velocity,
+                    stuck_release=g.stuck_release)
+    return replace(scn, sarc=replace(scn.sarc, safeguards=paper))
+
+
+def make_controller(scn: Scenario) -> Controller:
+    scn = with_preset(scn)
+    if scn.controller == "pd":
+        return PDController(scn.pd)
+    return SarcController(scn.sarc)
+
+
+def run(scn: Scenario, progress: Callable[[float], None] | None = None) -> dict[str, Any]:
+    """Run the scenario; returns the record's columns and the run's wall time."""
+    plant = Plant(scn.plant)
+    ctrl = make_controller(scn)
+    ref_of = trajectory.make(scn.trajectory)
+    motor = plant.motor
+    friction = scn.plant.motor.friction
+    tau_e_hat, t0_hat = scn.sarc.tau_e_hat, scn.sarc.T0_hat
+    cpr = scn.plant.encoder.counts_per_rev
+    continuous = scn.mode == "continuous"
+    period = plant.h if continuous else 1.0 / scn.control_rate_hz
+    n = round(scn.duration / period)
+    rec = Recorder()
+    add = rec.add
+    state = ctrl.initial()
+    step = ctrl.step
+    estimates = ctrl.estimates
+    nan = math.nan
+    report_every = max(1, n // 20)
+    wall0 = time.perf_counter()
+    for k in range(n + 1):
+        t = k * period
+        if continuous:
+            q, qdot = motor.q, motor.v
+        else:
+            fb = plant.feedback()
+            q, qdot = position_from_counts(fb.counts, cpr), fb.velocity
+        ref = ref_of(t)
+        out = step(state, t, q, qdot, ref)
+        state = out.state
+        est = estimates(state)
+        omega = residual(friction, tau_e_hat, t0_hat, motor.q, motor.v)
+        add((t, ref.q, ref.v, q, qdot, out.current, out.e, out.r, out.rho,
+             est.get("J", nan), est.get("B_plus_kvis", nan), est.get("tau_st", nan),
+             est.get("psi1", nan), est.get("psi2", nan), est.get("psi3", nan),
+             est.get("psi4", nan), float(out.stuck), float(out.saturated),
+             motor.q, motor.v, motor.friction if k else 0.0, abs(omega)))
+        if k < n:
+            plant.advance(period, out.current)
+        if progress is not None and k % report_every == 0:
+            progress(t)
+    wall = time.perf_counter() - wall0
+    return {"columns": rec.columns(), "wall_time_s": wall, "final_state": state,
+            "controller": ctrl, "period": period}

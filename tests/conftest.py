@@ -1,0 +1,37 @@
+"""Shared fixtures: the paper's scenario and its runs, computed once per session."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import pytest
+
+from sarcd import sim
+from sarcd.metrics import summary
+
+
+@pytest.fixture(scope="session")
+def paper() -> sim.Scenario:
+    return sim.load_scenario("paper")
+
+
+def run_summary(scn: sim.Scenario) -> dict:
+    res = sim.run(scn)
+    out = summary(res["columns"], res["period"])
+    out["columns"] = res["columns"]
+    return out
+
+
+@pytest.fixture(scope="session")
+def sarc_sampled(paper: sim.Scenario) -> dict:
+    return run_summary(paper)
+
+
+@pytest.fixture(scope="session")
+def pd_sampled(paper: sim.Scenario) -> dict:
+    return run_summary(replace(paper, controller="pd"))
+
+
+@pytest.fixture(scope="session")
+def sarc_continuous(paper: sim.Scenario) -> dict:
+    return run_summary(replace(paper, mode="continuous"))

@@ -1,0 +1,69 @@
+"""Scenario files: every class of bad input is named with file, key and reason."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import yaml
+
+from sarcd import sim, trajectory
+from sarcd.schema import ConfigError
+
+
+def load_text(tmp_path: Path, text: str) -> sim.Scenario:
+    f = tmp_path / "s.yaml"
+    f.write_text(text)
+    return sim.load_scenario(str(f))
+
+
+def test_shipped_paper_scenario_matches_table_one() -> None:
+    scn = sim.load_scenario("paper")
+    m = scn.plant.motor
+    assert (m.J, m.B, m.friction.tau_st, m.friction.k_vis, m.friction.tau_e, m.friction.T0) == (
+        2.0, 10.0, 1.5, 7.5, 0.4, 10.0)
+    ini = scn.sarc.initial
+    assert (ini.J, ini.B_plus_kvis, ini.tau_st, scn.sarc.tau_e_hat, scn.sarc.T0_hat) == (
+        1.0, 25.0, 1.0, 0.35, 30.0)
+    assert m.friction.beta == (0.35, 0.0, 0.5)
+
+
+@pytest.mark.parametrize(("text", "key", "reason"), [
+    ("sarc: {K_T: 0.5}", "sarc.K_T", "greater than 1"),
+    ("sarc: {lamda: 4}", "sarc.lamda", "unknown key"),
+    ("plant: {motor: {J: fast}}", "plant.motor.J", "expected a number"),
+    ("sarc: {Omega1: [1, 2]}", "sarc.Omega1", "expected 3 values"),
+    ("mode: realtime", "mode", "must be one of"),
+    ("trajectory: {kind: cosine, height: 1}", "trajectory.height", "unknown key"),
+    ("trajectory: {kind: spiral}", "trajectory.kind", "must be one of"),
+    ("plant: {motor: {friction: {tau_e: 1.9}}}", "plant.motor.friction", "tau_e"),
+    ("sarc: {safeguards: {freeze_on_saturation: 1}}", "freeze_on_saturation", "true or false"),
+    ("duration: .nan", "duration", "finite"),
+])
+def test_bad_values_are_named(tmp_path: Path, text: str, key: str, reason: str) -> None:
+    with pytest.raises(ConfigError) as info:
+        load_text(tmp_path, text)
+    msg = str(info.value)
+    assert str(tmp_path / "s.yaml") in msg and key in msg and reason in msg
+
+
+def test_missing_file_and_bad_yaml(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="cannot read"):
+        sim.load_scenario(str(tmp_path / "nope.yaml"))
+    with pytest.raises(ConfigError, match="not valid YAML"):
+        load_text(tmp_path, "a: [1, 2")
+    with pytest.raises(ConfigError, match="mapping"):
+        load_text(tmp_path, "- 1\n- 2\n")
+
+
+def test_partial_file_takes_defaults(tmp_path: Path) -> None:
+    scn = load_text(tmp_path, "duration: 2.5\ntrajectory: {kind: step, height: 0.3}\n")
+    assert scn.duration == 2.5 and scn.sarc.lam == 4.0
+    ref = trajectory.make(scn.trajectory)
+    assert ref(10.0).q == pytest.approx(0.3)
+
+
+def test_shipped_scenarios_all_load() -> None:
+    for f in [*sorted(Path(sim.CONFIG_DIR).glob("scenario-*.yaml")), sim.CONFIG_DIR / "paper.yaml"]:
+        data = yaml.safe_load(f.read_text())
+        sim.scenario_from_dict(data, str(f))

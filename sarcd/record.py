@@ -10,6 +10,7 @@ q_true (rad), qdot_true (rad/s), friction (A), omega_abs (A, |residual| of eq. 1
 from __future__ import annotations
 
 import csv
+from collections import deque
 from pathlib import Path
 
 import numpy as np
@@ -23,10 +24,13 @@ ESTIMATE_COLUMNS = {"J": "J_hat", "B_plus_kvis": "B_plus_kvis_hat", "tau_st": "t
 
 
 class Recorder:
-    """Collects rows in memory (cheap per cycle) and hands them out as columns."""
+    """Collects rows in memory (cheap per cycle) and hands them out as columns.
 
-    def __init__(self) -> None:
-        self.rows: list[tuple[float, ...]] = []
+    With ``maxlen`` only the newest rows are kept, so a daemon that runs for days does not grow.
+    """
+
+    def __init__(self, maxlen: int | None = None) -> None:
+        self.rows: deque[tuple[float, ...]] = deque(maxlen=maxlen)
 
     def add(self, row: tuple[float, ...]) -> None:
         self.rows.append(row)

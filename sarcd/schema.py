@@ -46,7 +46,7 @@ def option(
     return dataclasses.field(default=default, metadata=meta)
 
 
-def _check_range(value: float, meta: Mapping[str, Any], source: str, key: str) -> None:
+def _check_range(value: float | int, meta: Mapping[str, Any], source: str, key: str) -> None:
     if not math.isfinite(value):
         raise ConfigError(source, key, f"must be finite, got {value}")
     for bound, test, words in (
@@ -86,7 +86,7 @@ def _convert(tp: Any, raw: Any, meta: Mapping[str, Any], source: str, key: str) 
         return raw
     if tp in (int, float):
         value = _number(raw, tp, source, key)
-        _check_range(float(value), meta, source, key)
+        _check_range(value, meta, source, key)
         return value
     if tp is str:
         if not isinstance(raw, str):

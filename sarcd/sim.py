@@ -9,27 +9,23 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from drive_emulator.friction import residual
 from drive_emulator.plant import Plant, PlantParams
-from sarcd import trajectory
-from sarcd.control import Controller, PDController, PDParams, SarcController, SarcParams
-from sarcd.control.sarc import PAPER_SAFEGUARDS
+from sarcd import config, trajectory
+from sarcd.config import CONFIG_DIR, LawConfig
 from sarcd.record import Recorder
-from sarcd.schema import ConfigError, build, option
+from sarcd.schema import option
 from sarcd.units import position_from_counts
 
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
 NAMED_SCENARIOS = {"paper": CONFIG_DIR / "paper.yaml"}
 
 
 @dataclass(frozen=True)
-class Scenario:
+class Scenario(LawConfig):
     duration: float = option(10.0, unit="s", gt=0.0, doc="simulated time")
     mode: str = option("sampled", choices=("sampled", "continuous"),
                        doc="sampled: control at control_rate_hz on encoder counts and the "
@@ -37,58 +33,17 @@ class Scenario:
                            "true state")
     control_rate_hz: float = option(1000.0, unit="Hz", ge=10.0, le=20000.0,
                                     doc="controller rate in sampled mode")
-    controller: str = option("sarc", choices=("sarc", "pd"), doc="which law runs")
-    preset: str = option("default", choices=("default", "paper"),
-                         doc="paper: SARC safeguards off, as printed (stuck band kept)")
     plant: PlantParams = option(PlantParams(), doc="the simulated drive")
-    sarc: SarcParams = option(SarcParams(), doc="SARC law")
-    pd: PDParams = option(PDParams(), doc="PD baseline")
-    trajectory: trajectory.TrajectorySpec = option(trajectory.PAPER, doc="reference")
 
 
 def load_scenario(name_or_path: str) -> Scenario:
-    path = NAMED_SCENARIOS.get(name_or_path, Path(name_or_path))
-    source = str(path)
-    try:
-        data = yaml.safe_load(Path(path).read_text())
-    except OSError as exc:
-        raise ConfigError(source, "", f"cannot read: {exc.strerror}") from None
-    except yaml.YAMLError as exc:
-        raise ConfigError(source, "", f"not valid YAML: {exc}") from None
-    return scenario_from_dict(data, source)
-
-
-def scenario_from_dict(data: Any, source: str = "<scenario>") -> Scenario:
-    if data is None:
-        data = {}
-    if not isinstance(data, dict):
-        raise ConfigError(source, "", "expected a mapping at the top level")
-    data = dict(data)
-    traj = trajectory.parse(data.pop("trajectory"), source) if "trajectory" in data else None
-    scn = build(Scenario, data, source)
-    return replace(scn, trajectory=traj) if traj is not None else scn
-
-
-def with_preset(scn: Scenario) -> Scenario:
-    if scn.preset != "paper":
-        return scn
-    g = scn.sarc.safeguards
-    paper = replace(PAPER_SAFEGUARDS, stuck_velocity=g.stuck_velocity,
-                    stuck_release=g.stuck_release)
-    return replace(scn, sarc=replace(scn.sarc, safeguards=paper))
-
-
-def make_controller(scn: Scenario) -> Controller:
-    scn = with_preset(scn)
-    if scn.controller == "pd":
-        return PDController(scn.pd)
-    return SarcController(scn.sarc)
+    return config.load(Scenario, NAMED_SCENARIOS.get(name_or_path, Path(name_or_path)))
 
 
 def run(scn: Scenario, progress: Callable[[float], None] | None = None) -> dict[str, Any]:
     """Run the scenario; returns the record's columns and the run's wall time."""
     plant = Plant(scn.plant)
-    ctrl = make_controller(scn)
+    ctrl = config.make_controller(scn)
     ref_of = trajectory.make(scn.trajectory)
     motor = plant.motor
     friction = scn.plant.motor.friction

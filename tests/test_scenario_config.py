@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from sarcd import sim, trajectory
+from sarcd import config, sim, trajectory
 from sarcd.schema import ConfigError
 
 
@@ -66,4 +66,4 @@ def test_partial_file_takes_defaults(tmp_path: Path) -> None:
 def test_shipped_scenarios_all_load() -> None:
     for f in [*sorted(Path(sim.CONFIG_DIR).glob("scenario-*.yaml")), sim.CONFIG_DIR / "paper.yaml"]:
         data = yaml.safe_load(f.read_text())
-        sim.scenario_from_dict(data, str(f))
+        config.from_dict(sim.Scenario, data, str(f))

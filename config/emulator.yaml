@@ -1,0 +1,32 @@
+# drive-emulator configuration: the paper's plant (Table I) behind the sarcd frames.
+# Every key is optional; the values below are the defaults.
+bus:
+  interface: socketcan      # python-can interface
+  channel: vcan0
+  bitrate: null             # bit/s
+  node_id: 1                # 0..15
+
+drive:
+  watchdog_ms: 50.0         # ms without a valid CurrentCommand -> output off, CommandTimeout
+  heartbeat_hz: 10.0        # Hz, DriveStatus
+  overcurrent: null         # A, a set-point beyond this trips OverCurrent (null = clamp only)
+
+plant:
+  rate_hz: 20000.0          # Hz, plant integration and velocity tracker
+  current_limit: 40.0       # A, output clamp
+  motor:
+    J: 2.0                  # A s^2/rad
+    B: 10.0                 # A s/rad
+    friction:
+      tau_st: 1.5           # A
+      k_vis: 7.5            # A s/rad
+      tau_e: 0.4            # A
+      T0: 10.0              # s/rad
+      beta: [0.35, 0.0, 0.5]    # A, 1/rad, rad
+      hysteresis:
+        enabled: false
+        tau_e_decel: 0.3    # A
+        T0_decel: 20.0      # s/rad
+  encoder:
+    counts_per_rev: 16384       # counts/rev
+    velocity_bandwidth: 200.0   # rad/s

@@ -1,0 +1,111 @@
+"""sarcd: the SARC servo daemon. Runs the controller at a fixed rate over a CAN bus.
+
+Each cycle it sends Sync, waits for the drive's DriveFeedback, runs the control law and sends
+CurrentCommand. On SIGINT/SIGTERM, at --duration, or on a fault it commands zero current and
+disables the drive before exiting."""
+
+from __future__ import annotations
+
+import logging
+import signal
+import sys
+from dataclasses import replace
+from typing import Any
+
+from sarcd import config
+from sarcd.bus import BusOpenError, open_bus
+from sarcd.cli.common import EXIT_OK, EXIT_RUNTIME, EXIT_USAGE, Parser, setup_logging, write_json
+from sarcd.daemon import Daemon, DaemonConfig, StartupError
+from sarcd.record import write_csv
+from sarcd.schema import ConfigError
+
+log = logging.getLogger("sarcd")
+
+
+def parser() -> Parser:
+    p = Parser("sarcd", __doc__.strip(), epilog="""examples:
+  sarcd --iface vcan0 --duration 10 --summary out/summary.json --record out/record.csv
+  sarcd --check-config /etc/sarcd/sarcd.yaml""")
+    p.add_argument("--iface", metavar="CHANNEL", help="bus channel, e.g. can0 or vcan0 "
+                   "(overrides bus.channel)")
+    p.add_argument("--interface", help="python-can interface (overrides bus.interface; "
+                   "default socketcan)")
+    p.add_argument("--bitrate", type=int, metavar="N", help="bitrate in bit/s (bus.bitrate)")
+    p.add_argument("--node-id", type=int, metavar="N", help="axis node id 0..15 (bus.node_id)")
+    p.add_argument("--rate", type=float, metavar="HZ", help="control rate (loop.rate_hz)")
+    p.add_argument("--config", metavar="FILE", help="sarcd.yaml (schema: config/sarcd.yaml)")
+    p.add_argument("--check-config", metavar="FILE",
+                   help="validate FILE and exit 0 if usable, 2 if not; touches no bus")
+    p.add_argument("--duration", type=float, metavar="S",
+                   help="stop after S seconds of closed-loop control")
+    p.add_argument("--summary", metavar="FILE", help="write the run's figures as JSON")
+    p.add_argument("--json", action="store_true", help="print the summary JSON on stdout")
+    p.add_argument("--record", metavar="FILE", help="write the time series as CSV "
+                   "(the sarc-sim --record format)")
+    return p
+
+
+def build_config(args: Any) -> DaemonConfig:
+    cfg = config.load(DaemonConfig, args.config) if args.config else DaemonConfig()
+    bus = config.override(cfg.bus, "command line", channel=args.iface, interface=args.interface,
+                          bitrate=args.bitrate, node_id=args.node_id)
+    loop = config.override(cfg.loop, "command line", rate_hz=args.rate)
+    return replace(cfg, bus=bus, loop=loop)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    setup_logging(args.verbose)
+    if args.check_config:
+        try:
+            config.load(DaemonConfig, args.check_config)
+        except ConfigError as exc:
+            log.error("%s", exc)
+            return EXIT_USAGE
+        log.info("%s: valid", args.check_config)
+        return EXIT_OK
+    try:
+        cfg = build_config(args)
+    except ConfigError as exc:
+        log.error("%s", exc)
+        return EXIT_USAGE
+    if args.duration is not None and args.duration <= 0:
+        log.error("--duration must be positive")
+        return EXIT_USAGE
+    try:
+        bus = open_bus(cfg.bus)
+    except BusOpenError as exc:
+        log.error("%s", exc)
+        return EXIT_RUNTIME
+    daemon = Daemon(bus, cfg, keep_all=bool(args.record))
+
+    def stop(signum: int, _frame: Any) -> None:
+        log.info("%s: stopping at the next cycle boundary", signal.Signals(signum).name)
+        daemon.stop_requested = True
+
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
+    log.info("node %d on %s %s at %g Hz, controller %s (%s)", cfg.bus.node_id,
+             cfg.bus.interface, cfg.bus.channel, cfg.loop.rate_hz, cfg.controller, cfg.preset)
+    try:
+        rc = daemon.run(duration=args.duration)
+    except StartupError as exc:
+        log.error("%s", exc)
+        rc = EXIT_RUNTIME
+    finally:
+        bus.shutdown()
+    report = daemon.summary()
+    if args.summary:
+        write_json(args.summary, report)
+    if args.json:
+        write_json("-", report)
+    if args.record:
+        write_csv(args.record, daemon.recorder.columns())
+    log.info("%d cycles, %d overruns, %d missed feedback, latency p99 %s us, faults %s",
+             report["cycles"], report["overruns"], report["missed_feedback"],
+             report["latency_us"]["p99"], report["faults"] or "none")
+    return rc
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,109 @@
+"""Configuration files: one schema per file kind, built from the option() declarations.
+
+``LawConfig`` (which controller, its gains, the reference) is shared by sarc-sim scenarios and
+sarcd.yaml, so the daemon and the simulator cannot drift apart in what they accept.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any, TypeVar
+
+import yaml
+
+from sarcd import trajectory
+from sarcd.control import Controller, PDController, PDParams, SarcController, SarcParams
+from sarcd.control.sarc import PAPER_SAFEGUARDS
+from sarcd.schema import ConfigError, as_dict, build, option
+
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
+C = TypeVar("C")
+
+
+@dataclass(frozen=True)
+class LawConfig:
+    controller: str = option("sarc", choices=("sarc", "pd"), doc="which law runs")
+    preset: str = option("default", choices=("default", "paper"),
+                         doc="paper: SARC safeguards off, as printed (stuck band kept)")
+    sarc: SarcParams = option(SarcParams(), doc="SARC law")
+    pd: PDParams = option(PDParams(), doc="PD baseline")
+    trajectory: trajectory.TrajectorySpec = option(trajectory.PAPER, doc="reference")
+
+
+def read_yaml(path: str | Path) -> Any:
+    source = str(path)
+    try:
+        return yaml.safe_load(Path(path).read_text())
+    except OSError as exc:
+        raise ConfigError(source, "", f"cannot read: {exc.strerror}") from None
+    except yaml.YAMLError as exc:
+        raise ConfigError(source, "", f"not valid YAML: {exc}") from None
+
+
+def from_dict(cls: type[C], data: Any, source: str) -> C:
+    """Build a top-level config; the tagged ``trajectory`` section is parsed by its kind."""
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(source, "", "expected a mapping at the top level")
+    data = dict(data)
+    traj = trajectory.parse(data.pop("trajectory"), source) if "trajectory" in data else None
+    cfg = build(cls, data, source)
+    return replace(cfg, trajectory=traj) if traj is not None else cfg  # type: ignore[type-var]
+
+
+def load(cls: type[C], path: str | Path) -> C:
+    return from_dict(cls, read_yaml(path), str(path))
+
+
+def with_preset(cfg: C) -> C:
+    """Apply ``preset: paper``: the printed law, keeping the stuck band a sampled loop needs."""
+    if cfg.preset != "paper":  # type: ignore[attr-defined]
+        return cfg
+    g = cfg.sarc.safeguards  # type: ignore[attr-defined]
+    paper = replace(PAPER_SAFEGUARDS, stuck_velocity=g.stuck_velocity,
+                    stuck_release=g.stuck_release)
+    return replace(cfg, sarc=replace(cfg.sarc, safeguards=paper))  # type: ignore[type-var,attr-defined]
+
+
+def override(section: C, source: str, **values: Any) -> C:
+    """A section with command-line values applied, checked by the same schema as the file."""
+    given = {k: v for k, v in values.items() if v is not None}
+    if not given:
+        return section
+    return build(type(section), {**as_dict(section), **given}, source)
+
+
+def make_controller(cfg: LawConfig) -> Controller:
+    cfg = with_preset(cfg)
+    if cfg.controller == "pd":
+        return PDController(cfg.pd)
+    return SarcController(cfg.sarc)
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    interface: str = option("socketcan", doc="python-can interface (socketcan, virtual, "
+                                             "udp_multicast, ...)")
+    channel: str = option("vcan0", doc="interface channel, e.g. can0")
+    bitrate: int | None = option(None, unit="bit/s", ge=10_000, le=1_000_000,
+                                 doc="nominal bitrate, for the bus-load check (and interfaces "
+                                     "that set it); null = 1000000 for the check")
+    node_id: int = option(1, ge=0, le=15, doc="axis node id, the low 4 bits of every frame ID")
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    rate_hz: float = option(1000.0, unit="Hz", ge=10.0, le=5000.0, doc="control rate")
+    feedback_window: float = option(
+        0.7, gt=0.0, lt=1.0,
+        doc="fraction of the period to wait for the DriveFeedback answering this cycle's Sync")
+    max_missed_feedback: int = option(
+        5, ge=1, le=1000, doc="consecutive missed feedbacks that trip the FeedbackLost fault")
+    startup_timeout_s: float = option(5.0, unit="s", gt=0.0,
+                                      doc="how long to wait for the first valid feedback")
+    status_rate_hz: float = option(10.0, unit="Hz", gt=0.0, le=100.0,
+                                   doc="ControllerStatus heartbeat rate")
+    warn_interval_s: float = option(1.0, unit="s", gt=0.0,
+                                    doc="least time between repeated warnings of one kind")

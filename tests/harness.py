@@ -1,0 +1,69 @@
+"""In-process rig: a drive-emulator thread and a sarcd loop on one python-can virtual bus."""
+
+from __future__ import annotations
+
+import itertools
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import replace
+
+import can
+
+from drive_emulator.config import EmulatorConfig
+from drive_emulator.node import DriveNode
+from sarcd.daemon import Daemon, DaemonConfig
+from sarcd.protocol import Protocol
+
+_channels = itertools.count()
+PROTO = Protocol()
+
+
+def new_channel() -> str:
+    return f"sarcd-test-{next(_channels)}"
+
+
+class Spy:
+    """A third node on the bus that keeps every frame it sees."""
+
+    def __init__(self, channel: str) -> None:
+        self.bus = can.Bus(interface="virtual", channel=channel)
+
+    def frames(self) -> list[tuple[str, dict[str, float]]]:
+        out = []
+        while (msg := self.bus.recv(timeout=0)) is not None:
+            try:
+                name, _node, values = PROTO.decode(msg.arbitration_id, bytes(msg.data))
+            except ValueError:
+                continue
+            out.append((name, values))
+        return out
+
+
+@contextmanager
+def drive(channel: str, cfg: EmulatorConfig | None = None) -> Iterator[DriveNode]:
+    bus = can.Bus(interface="virtual", channel=channel)
+    node = DriveNode(bus, cfg or EmulatorConfig())
+    stop = threading.Event()
+    th = threading.Thread(target=node.run, args=(stop.is_set,), daemon=True)
+    th.start()
+    try:
+        yield node
+    finally:
+        stop.set()
+        th.join(timeout=5)
+        bus.shutdown()
+
+
+def daemon_config(rate_hz: float = 500.0, **loop: float) -> DaemonConfig:
+    cfg = DaemonConfig()
+    return replace(cfg, loop=replace(cfg.loop, rate_hz=rate_hz, **loop))
+
+
+@contextmanager
+def daemon(channel: str, cfg: DaemonConfig | None = None) -> Iterator[Daemon]:
+    bus = can.Bus(interface="virtual", channel=channel)
+    try:
+        yield Daemon(bus, cfg or daemon_config())
+    finally:
+        bus.shutdown()

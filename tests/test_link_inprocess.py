@@ -1,0 +1,128 @@
+"""sarcd and the drive emulator on one python-can virtual bus, in one process.
+
+The loop rate is 500 Hz here: the two run as threads under one GIL, so this proves behaviour
+(frames, convergence, faults), not timing; timing is measured in bench/.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import replace
+
+import can
+import pytest
+
+from drive_emulator.config import DriveParams, EmulatorConfig
+from sarcd.daemon import FAULT, StartupError
+from tests.harness import PROTO, Spy, daemon, daemon_config, drive, new_channel
+
+
+def last(frames, name):
+    return [v for n, v in frames if n == name][-1]
+
+
+def test_closed_loop_converges_and_shuts_down_cleanly() -> None:
+    ch = new_channel()
+    spy = Spy(ch)
+    with drive(ch) as node, daemon(ch) as d:
+        rc = d.run(duration=4.0)
+        time.sleep(0.02)
+    s = d.summary()
+    assert rc == 0 and s["state"] == "Stopped" and s["faults"] == {}
+    assert s["cycles"] == pytest.approx(2000, abs=2)
+    assert s["missed_feedback"] <= 20
+    assert s["rms_error_last_1s"] < 2e-3  # sim: 2.4e-4 at 1 kHz; PD: 0.13
+    assert s["final_estimates"]["J"] == pytest.approx(2.0, rel=0.15)
+    frames = spy.frames()
+    cmd = last(frames, "CurrentCommand")
+    assert cmd["Enable"] == 0 and cmd["Current"] == 0.0
+    assert last(frames, "ControllerStatus")["State"] == 4  # Stopped
+    assert node.state == 0  # the drive was disabled by the shutdown frame
+    spy.bus.shutdown()
+
+
+def test_startup_times_out_without_a_drive() -> None:
+    ch = new_channel()
+    with daemon(ch, daemon_config(startup_timeout_s=0.2)) as d, \
+            pytest.raises(StartupError, match="no valid DriveFeedback"):
+        d.run(duration=1.0)
+
+
+def test_silent_drive_trips_feedback_lost_with_zero_current() -> None:
+    ch = new_channel()
+    spy = Spy(ch)
+    with daemon(ch, daemon_config(max_missed_feedback=5)) as d:
+        with drive(ch):
+            # Let the loop run a little with the drive present, then pull the drive away.
+            runner = threading.Thread(target=lambda: setattr(d, "rc", d.run(duration=5.0)))
+            runner.start()
+            time.sleep(0.5)
+        runner.join(timeout=5)
+    s = d.summary()
+    assert d.rc == 1 and s["faults"] == {"FeedbackLost": 1} and d.state == FAULT
+    assert d.consecutive_missed == 5
+    assert 5 <= s["missed_feedback"] <= 10  # plus the odd miss of a loaded thread before
+    frames = spy.frames()
+    cmd = last(frames, "CurrentCommand")
+    assert cmd["Enable"] == 0 and cmd["Current"] == 0.0
+    assert last(frames, "ControllerStatus")["FaultCode"] == 1
+    spy.bus.shutdown()
+
+
+def test_bad_frames_are_counted_and_survived() -> None:
+    ch = new_channel()
+    inj = can.Bus(interface="virtual", channel=ch)
+    with drive(ch), daemon(ch) as d:
+        def inject() -> None:
+            time.sleep(0.3)
+            for _ in range(3):
+                inj.send(can.Message(arbitration_id=0x555, data=b"\xde\xad", is_extended_id=False))
+                inj.send(can.Message(arbitration_id=0x121, data=b"\x00" * 5, is_extended_id=False))
+                inj.send(can.Message(arbitration_id=0x701, data=bytes([9] + [0] * 7),
+                                     is_extended_id=False))
+                time.sleep(0.01)
+        th = threading.Thread(target=inject)
+        th.start()
+        rc = d.run(duration=1.0)
+        th.join()
+    s = d.summary()
+    assert rc == 0 and s["faults"] == {}
+    assert s["bad_frames"]["unknown_id"] == 3
+    assert s["bad_frames"]["wrong_length"] == 3
+    assert s["bad_frames"]["out_of_range"] == 3
+    inj.shutdown()
+
+
+def test_drive_fault_trips_the_daemon() -> None:
+    ch = new_channel()
+    emu = EmulatorConfig(drive=DriveParams(overcurrent=5.0))  # the paper peaks near 25 A
+    with drive(ch, emu) as node, daemon(ch) as d:
+        rc = d.run(duration=3.0)
+    assert rc == 1 and d.summary()["faults"] == {"DriveFault": 1}
+    assert node.faults["OverCurrent"] == 1
+
+
+def test_second_controller_on_the_node_is_a_fault() -> None:
+    ch = new_channel()
+    rogue = can.Bus(interface="virtual", channel=ch)
+    with drive(ch), daemon(ch) as d:
+        def intrude() -> None:
+            time.sleep(0.3)
+            fid, data = PROTO.encode("CurrentCommand", {"Current": 1.0, "Counter": 0,
+                                                        "Enable": 1})
+            rogue.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+        th = threading.Thread(target=intrude)
+        th.start()
+        rc = d.run(duration=2.0)
+        th.join()
+    assert rc == 1 and d.summary()["faults"] == {"ControllerConflict": 1}
+    rogue.shutdown()
+
+
+def test_pd_over_the_bus_sticks_like_the_simulator() -> None:
+    ch = new_channel()
+    with drive(ch), daemon(ch, replace(daemon_config(), controller="pd")) as d:
+        d.run(duration=2.0)
+    s = d.summary()
+    assert s["max_error_all"] > 0.1 and s["final_estimates"] == {}

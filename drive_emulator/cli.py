@@ -10,12 +10,13 @@ import json
 import logging
 import signal
 import sys
+import time
 from dataclasses import replace
 from typing import Any
 
 from drive_emulator.config import EmulatorConfig
 from drive_emulator.node import DriveNode
-from sarcd import config
+from sarcd import config, rt
 from sarcd.bus import BusOpenError, open_bus
 from sarcd.cli.common import EXIT_OK, EXIT_RUNTIME, EXIT_USAGE, Parser, setup_logging
 from sarcd.schema import ConfigError, build
@@ -29,6 +30,12 @@ def parser() -> Parser:
     p.add_argument("--iface", metavar="CHANNEL", help="bus channel (bus.channel)")
     p.add_argument("--interface", help="python-can interface (bus.interface)")
     p.add_argument("--node-id", type=int, metavar="N", help="axis node id 0..15")
+    p.add_argument("--rt-priority", type=int, metavar="N",
+                   help="SCHED_FIFO priority 1..99 (realtime.sched_fifo_priority)")
+    p.add_argument("--cpus", type=lambda v: tuple(int(c) for c in v.split(",")),
+                   metavar="N[,N]", help="CPU affinity (realtime.cpu_affinity)")
+    p.add_argument("--mlockall", action="store_true", default=None,
+                   help="lock memory (realtime.mlockall)")
     p.add_argument("--config", metavar="FILE", help="emulator.yaml")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     p.add_argument("--json", action="store_true", help="print frame and fault counts as JSON")
@@ -42,7 +49,10 @@ def main(argv: list[str] | None = None) -> int:
         cfg = (build(EmulatorConfig, config.read_yaml(args.config), args.config)
                if args.config else EmulatorConfig())
         cfg = replace(cfg, bus=config.override(cfg.bus, "command line", channel=args.iface,
-                                               interface=args.interface, node_id=args.node_id))
+                                               interface=args.interface, node_id=args.node_id),
+                      realtime=config.override(cfg.realtime, "command line",
+                                               sched_fifo_priority=args.rt_priority,
+                               cpu_affinity=args.cpus, mlockall=args.mlockall))
     except ConfigError as exc:
         log.error("%s", exc)
         return EXIT_USAGE
@@ -59,15 +69,18 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
     node = DriveNode(bus, cfg)
+    rt.apply(cfg.realtime)
     log.info("node %d on %s %s, plant at %g Hz", cfg.bus.node_id, cfg.bus.interface,
              cfg.bus.channel, cfg.plant.rate_hz)
+    started = time.monotonic()
     try:
         node.run(lambda: bool(stopping), args.duration)
     finally:
         bus.shutdown()
     if args.json:
         sys.stdout.write(json.dumps({"frames": dict(node.counts), "faults": dict(node.faults),
-                                     "state": node.state}) + "\n")
+                                     "state": node.state, "cpu_s": time.process_time(),
+                                     "wall_s": time.monotonic() - started}) + "\n")
     return EXIT_OK
 
 

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 from drive_emulator.plant import PlantParams
 from sarcd.config import BusConfig
+from sarcd.rt import RealtimeConfig
 from sarcd.schema import option
 
 
@@ -25,3 +26,4 @@ class EmulatorConfig:
     bus: BusConfig = option(BusConfig(), doc="CAN bus")
     plant: PlantParams = option(PlantParams(), doc="motor, friction, encoder")
     drive: DriveParams = option(DriveParams(), doc="drive-side safety")
+    realtime: RealtimeConfig = option(RealtimeConfig(), doc="scheduling, memory locking")

@@ -18,6 +18,7 @@ import can
 from drive_emulator.config import EmulatorConfig
 from drive_emulator.plant import Plant
 from sarcd.protocol import FrameError, Protocol
+from sarcd.rt import freeze_heap
 
 log = logging.getLogger("drive-emulator")
 
@@ -140,6 +141,7 @@ class DriveNode:
     # -- process --------------------------------------------------------------------------
     def run(self, should_stop: Callable[[], bool], duration: float | None = None) -> None:
         """Serve the bus until ``should_stop()`` or ``duration`` seconds have passed."""
+        freeze_heap()
         start = self.clock()
         poll = min(0.005, 0.5 * self.cfg.drive.watchdog_ms * 1e-3)
         while not should_stop():

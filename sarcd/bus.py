@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import errno
+import time
+from collections import deque
 
 import can
 
@@ -16,16 +18,53 @@ class BusOpenError(RuntimeError):
     pass
 
 
+class DropOwnEchoes(can.BusABC):
+    """SocketCAN semantics on a bus that hands a sender its own frames back.
+
+    python-can's udp_multicast delivers every datagram to every socket in the group, the
+    sender's too, and cannot turn that off (receive_own_messages=True is unimplemented and
+    False is not enforced). Without this, sarcd would take its own CurrentCommand for a second
+    controller on the node. A received frame equal to one sent in the last 64 is dropped once.
+    """
+
+    def __init__(self, inner: can.BusABC) -> None:
+        self.inner = inner
+        self.sent: deque[tuple[int, bytes]] = deque(maxlen=64)
+        super().__init__(channel=getattr(inner, "channel_info", "echo-filter"))
+        self.channel_info = inner.channel_info
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.sent.append((msg.arbitration_id, bytes(msg.data)))
+        self.inner.send(msg, timeout)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            left = None if deadline is None else max(0.0, deadline - time.monotonic())
+            msg = self.inner.recv(left)
+            if msg is None:
+                return None, False
+            key = (msg.arbitration_id, bytes(msg.data))
+            if key in self.sent:
+                self.sent.remove(key)
+                continue
+            return msg, False
+
+    def shutdown(self) -> None:
+        super().shutdown()
+        self.inner.shutdown()
+
+
 def open_bus(cfg: BusConfig) -> can.BusABC:
     kwargs = {}
     if cfg.bitrate is not None and cfg.interface not in LINK_CONFIGURED:
         kwargs["bitrate"] = cfg.bitrate
     try:
-        return can.Bus(interface=cfg.interface, channel=cfg.channel, **kwargs)
+        bus = can.Bus(interface=cfg.interface, channel=cfg.channel, **kwargs)
     except OSError as exc:
         hint = ""
         if exc.errno == errno.EAFNOSUPPORT:
-            hint = " (this kernel has no CAN support; see README 'Real SocketCAN')"
+            hint = " (this kernel has no CAN support; see README 'Buses')"
         elif exc.errno in (errno.ENODEV, errno.ENXIO):
             hint = (f" (no such interface; create it, e.g. 'ip link add dev {cfg.channel} "
                     "type vcan')")
@@ -33,3 +72,4 @@ def open_bus(cfg: BusConfig) -> can.BusABC:
                            f"{exc.strerror or exc}{hint}") from exc
     except (can.CanError, ValueError, ImportError, NotImplementedError) as exc:
         raise BusOpenError(f"cannot open {cfg.interface} bus {cfg.channel!r}: {exc}") from exc
+    return DropOwnEchoes(bus) if cfg.interface == "udp_multicast" else bus

@@ -25,6 +25,7 @@ from sarcd.loop import Deadlines, Histogram
 from sarcd.metrics import summary as record_summary
 from sarcd.protocol import FrameError, Protocol
 from sarcd.record import COLUMNS, Recorder
+from sarcd.rt import RealtimeConfig, freeze_heap
 from sarcd.schema import option
 from sarcd.units import position_from_counts
 
@@ -43,6 +44,7 @@ class DaemonConfig(config.LawConfig):
     loop: config.LoopConfig = option(config.LoopConfig(), doc="control loop timing")
     counts_per_rev: int = option(16384, unit="counts/rev", ge=4, le=2**24,
                                  doc="the drive's encoder resolution")
+    realtime: RealtimeConfig = option(RealtimeConfig(), doc="scheduling, memory locking")
     keep_seconds: float = option(120.0, unit="s", gt=0.0,
                                  doc="history kept in memory for the summary when not "
                                      "recording to a file (bounded for long runs)")
@@ -108,6 +110,7 @@ class Daemon:
         self.stop_requested = False
         self._codec = {n: self.proto[n] for n in self.proto.messages}
         self._next_status = 0.0
+        self.realtime: dict[str, str] = {}
 
     # -- state ----------------------------------------------------------------------------
     def _set_state(self, state: int) -> None:
@@ -183,9 +186,9 @@ class Daemon:
     def await_feedback(self, counter: int,
                        deadline: float) -> tuple[dict[str, float], float] | None:
         while True:
-            remaining = deadline - self.clock()
-            if remaining <= 0.0:
-                return None
+            # Past the deadline, still take what has already arrived: if it was this process
+            # that was preempted, the drive's answer is waiting in the socket and is valid.
+            remaining = max(0.0, deadline - self.clock())
             msg = self.bus.recv(timeout=remaining)
             if msg is None:
                 return None
@@ -254,6 +257,7 @@ class Daemon:
     def run(self, duration: float | None = None,
             should_stop: Callable[[], bool] = lambda: False) -> int:
         """Run until stopped, ``duration`` seconds of Running, or a fault. Returns the exit code."""
+        freeze_heap()
         self.send_command(0.0, enable=False)  # output off, and clear a fault latched earlier
         self._set_state(WAIT_FEEDBACK)
         self.sched.start()
@@ -299,6 +303,7 @@ class Daemon:
             "faults": dict(self.faults), "bad_frames": dict(self.bad_frames),
             "send_errors": self.send_errors, "state": STATE_NAMES[self.state],
             "fault": self.fault, "rate_hz": self.cfg.loop.rate_hz,
-            "drive_status": self.drive_state,
+            "drive_status": self.drive_state, "realtime": self.realtime,
+            "cpu_s": time.process_time(),
         })
         return out

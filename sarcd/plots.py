@@ -51,7 +51,7 @@ def render(cols: Cols, outdir: str | Path, *, label: str = "SARC",
         _pd_figure(pd_cols, out / "fig03_pd_sticking.png", written)
     _pair(cols, "q", "qd", "position (rad)", f"Fig. 4: {label} position",
           out / "fig04_position.png", written)
-    zoom = min(float(t[-1]), 2.0) if len(t) else None
+    zoom = min(float(t[-1]), 2.0) if len(t) else 0.0
     _pair(cols, "q", "qd", "position (rad)", f"Fig. 5: {label} position, first {zoom:g} s",
           out / "fig05_position_zoom.png", written, tmax=zoom)
     vel = "qdot_true" if _has(cols, "qdot_true") else "qdot"

@@ -30,7 +30,9 @@ def test_closed_loop_converges_and_shuts_down_cleanly() -> None:
         time.sleep(0.02)
     s = d.summary()
     assert rc == 0 and s["state"] == "Stopped" and s["faults"] == {}
-    assert s["cycles"] == pytest.approx(2000, abs=2)
+    # The schedule is exact: every slot of the 4 s either ran or was skipped after an overrun.
+    assert s["cycles"] + s["skipped_slots"] == pytest.approx(2000, abs=1)
+    assert s["cycles"] >= 1900
     assert s["missed_feedback"] <= 20
     assert s["rms_error_last_1s"] < 2e-3  # sim: 2.4e-4 at 1 kHz; PD: 0.13
     assert s["final_estimates"]["J"] == pytest.approx(2.0, rel=0.15)

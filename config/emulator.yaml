@@ -2,7 +2,7 @@
 # Every key is optional; the values below are the defaults.
 bus:
   interface: socketcan      # python-can interface
-  channel: vcan0
+  channel: vcan0            # can0 on a real machine
   bitrate: null             # bit/s
   node_id: 1                # 0..15
 
@@ -24,7 +24,7 @@ plant:
       T0: 10.0              # s/rad
       beta: [0.35, 0.0, 0.5]    # A, 1/rad, rad
       hysteresis:
-        enabled: false
+        enabled: false      # true: tau_e, T0 differ while decelerating
         tau_e_decel: 0.3    # A
         T0_decel: 20.0      # s/rad
   encoder:

@@ -20,7 +20,7 @@ plant:
       T0: 10.0            # s/rad
       beta: [0.35, 0.0, 0.5]   # A, 1/rad, rad: beta1 sin(beta2 q + beta3)
       hysteresis:
-        enabled: false
+        enabled: false      # true: tau_e, T0 differ while decelerating
   encoder:
     counts_per_rev: 16384       # counts/rev
     velocity_bandwidth: 200.0   # rad/s, drive-side type-3 tracking loop
@@ -31,8 +31,8 @@ sarc:
   K_T: 2.5                # -
   a: 10.0                 # s/rad
   b: 5.0                  # 1/rad
-  Omega1: [20.0, 200.0, 200.0]
-  Omega2: [5.0, 50.0, 500.0, 5000.0]
+  Omega1: [20.0, 200.0, 200.0]          # J^, (B+k)^, tau_st^ adaptation gains
+  Omega2: [5.0, 50.0, 500.0, 5000.0]    # Psi^ adaptation gains
   k_tau: 10.0             # A s/rad
   tau_e_hat: 0.35         # A
   T0_hat: 30.0            # s/rad
@@ -41,7 +41,7 @@ sarc:
     J: 1.0                # A s^2/rad
     B_plus_kvis: 25.0     # A s/rad (B^ 20 + k_vis^ 5)
     tau_st: 1.0           # A
-    Psi: [0.0, 0.0, 0.0, 0.0]
+    Psi: [0.0, 0.0, 0.0, 0.0]  # A, A, A s/rad, A s^2/rad^2 (rho^ = X Psi^)
 
 pd:
   kp: 10.0                # A/rad

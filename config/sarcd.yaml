@@ -17,6 +17,7 @@ loop:
   warn_interval_s: 1.0      # s between repeated warnings of one kind
 
 counts_per_rev: 16384       # counts/rev of the drive's encoder
+max_velocity: 200.0         # rad/s; faster-looking feedback is implausible and held
 keep_seconds: 120.0         # s of history kept for the summary without --record
 
 controller: sarc            # sarc | pd
@@ -38,7 +39,7 @@ sarc:
     J: 1.0                  # A s^2/rad
     B_plus_kvis: 25.0       # A s/rad
     tau_st: 1.0             # A
-    Psi: [0.0, 0.0, 0.0, 0.0]
+    Psi: [0.0, 0.0, 0.0, 0.0]  # A, A, A s/rad, A s^2/rad^2 (rho^ = X Psi^)
   safeguards:
     tanh_gain_max: 60.0     # s/rad, cap on a + b t (null = none)
     psi_sigma: 0.0          # rad/s, sigma-modification leakage
@@ -48,7 +49,7 @@ sarc:
     J_min: 0.05             # A s^2/rad (null = none)
     stuck_velocity: 0.005   # rad/s
     stuck_release: 0.01     # rad/s
-    freeze_on_saturation: true
+    freeze_on_saturation: true  # stop adapting while the current is clamped
 
 pd:
   kp: 10.0                  # A/rad

@@ -11,15 +11,18 @@ import logging
 import signal
 import sys
 import time
-from dataclasses import replace
+from dataclasses import fields, replace
 from typing import Any
 
+import yaml
+
 from drive_emulator.config import EmulatorConfig
+from drive_emulator.faults import FaultConfig
 from drive_emulator.node import DriveNode
 from sarcd import config, rt
 from sarcd.bus import BusOpenError, open_bus
 from sarcd.cli.common import EXIT_OK, EXIT_RUNTIME, EXIT_USAGE, Parser, setup_logging
-from sarcd.schema import ConfigError, build
+from sarcd.schema import ConfigError, as_dict, build
 
 log = logging.getLogger("drive-emulator")
 
@@ -36,10 +39,28 @@ def parser() -> Parser:
                    metavar="N[,N]", help="CPU affinity (realtime.cpu_affinity)")
     p.add_argument("--mlockall", action="store_true", default=None,
                    help="lock memory (realtime.mlockall)")
+    p.add_argument("--plant-rate", type=float, metavar="HZ",
+                   help="plant integration rate (plant.rate_hz); lower it only on a machine too "
+                        "slow to integrate 20 kHz in real time")
     p.add_argument("--config", metavar="FILE", help="emulator.yaml")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
-    p.add_argument("--json", action="store_true", help="print frame and fault counts as JSON")
+    p.add_argument("--inject", action="append", default=[], metavar="KEY=VALUE",
+                   help="fault injection, overriding the faults: section (repeatable), e.g. "
+                        "--inject drop_fraction=0.01 --inject fault_at_s=2; keys: "
+                        + ", ".join(f.name for f in fields(FaultConfig)))
+    p.add_argument("--json", action="store_true",
+                   help="print frame, fault and injection counts as JSON")
     return p
+
+
+def parse_inject(items: list[str]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ConfigError("--inject", item, "expected KEY=VALUE")
+        out[key] = yaml.safe_load(value)
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -52,7 +73,10 @@ def main(argv: list[str] | None = None) -> int:
                                                interface=args.interface, node_id=args.node_id),
                       realtime=config.override(cfg.realtime, "command line",
                                                sched_fifo_priority=args.rt_priority,
-                               cpu_affinity=args.cpus, mlockall=args.mlockall))
+                                               cpu_affinity=args.cpus, mlockall=args.mlockall),
+                      plant=config.override(cfg.plant, "command line", rate_hz=args.plant_rate),
+                      faults=config.override(cfg.faults, "--inject",
+                                             **parse_inject(args.inject)))
     except ConfigError as exc:
         log.error("%s", exc)
         return EXIT_USAGE
@@ -69,6 +93,9 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
     node = DriveNode(bus, cfg)
+    if node.inject.active:
+        log.warning("FAULT INJECTION ACTIVE: %s", {k: v for k, v in as_dict(cfg.faults).items()
+                                                   if v != getattr(FaultConfig(), k)})
     rt.apply(cfg.realtime)
     log.info("node %d on %s %s, plant at %g Hz", cfg.bus.node_id, cfg.bus.interface,
              cfg.bus.channel, cfg.plant.rate_hz)
@@ -79,6 +106,7 @@ def main(argv: list[str] | None = None) -> int:
         bus.shutdown()
     if args.json:
         sys.stdout.write(json.dumps({"frames": dict(node.counts), "faults": dict(node.faults),
+                                     "injected": dict(node.inject.injected),
                                      "state": node.state, "cpu_s": time.process_time(),
                                      "wall_s": time.monotonic() - started}) + "\n")
     return EXIT_OK

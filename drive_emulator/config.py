@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from drive_emulator.faults import FaultConfig
 from drive_emulator.plant import PlantParams
 from sarcd.config import BusConfig
 from sarcd.rt import RealtimeConfig
@@ -27,3 +28,4 @@ class EmulatorConfig:
     plant: PlantParams = option(PlantParams(), doc="motor, friction, encoder")
     drive: DriveParams = option(DriveParams(), doc="drive-side safety")
     realtime: RealtimeConfig = option(RealtimeConfig(), doc="scheduling, memory locking")
+    faults: FaultConfig = option(FaultConfig(), doc="fault injection, all off by default")

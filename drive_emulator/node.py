@@ -8,6 +8,7 @@ time at its own rate whatever the bus does.
 
 from __future__ import annotations
 
+import heapq
 import logging
 import time
 from collections import Counter
@@ -16,6 +17,7 @@ from collections.abc import Callable
 import can
 
 from drive_emulator.config import EmulatorConfig
+from drive_emulator.faults import Injector
 from drive_emulator.plant import Plant
 from sarcd.protocol import FrameError, Protocol
 from sarcd.rt import freeze_heap
@@ -43,6 +45,12 @@ class DriveNode:
         self.heartbeat = 0
         self.counts: Counter[str] = Counter()
         self.faults: Counter[str] = Counter()
+        self.inject = Injector(cfg.faults)
+        self.t_enabled: float | None = None  # first enable: the clock of the injections
+        self.pending: list[tuple[float, int, int, bytes]] = []  # delayed frames, a heap
+        self._seq = 0
+        self._held: bytes | None = None  # a feedback held back to be sent out of order
+        self._last_fb: bytes | None = None
         self._ids = self.proto.ids
         self._fb = self.proto["DriveFeedback"]
         self._status = self.proto["DriveStatus"]
@@ -74,7 +82,7 @@ class DriveNode:
             return
         if name == "Sync":
             self.counts["sync"] += 1
-            self.send_feedback(int(values["Counter"]))
+            self.send_feedback(int(values["Counter"]), now)
         elif name == "CurrentCommand":
             self.counts["command"] += 1
             self.on_command(values, now)
@@ -97,6 +105,8 @@ class DriveNode:
             return
         if self.state == DISABLED:
             log.info("enabled")
+            if self.t_enabled is None:
+                self.t_enabled = now
         self.state = ENABLED
         self.setpoint = values["Current"]
 
@@ -105,17 +115,62 @@ class DriveNode:
         self.faults[name] += 1
         log.warning("fault %s: output off until the controller disables and re-enables", name)
 
-    def send_feedback(self, counter: int) -> None:
+    def send_feedback(self, counter: int, now: float) -> None:
         fb = self.plant.feedback()
+        injecting = self.inject.active and self.state == ENABLED and self.t_enabled is not None
+        plan = self.inject.plan(now - self.t_enabled) if injecting else None
+        counts, velocity = fb.counts, max(-524.287, min(524.287, fb.velocity))
+        if plan is not None:
+            counts += plan.spike
+            if plan.velocity_extreme:
+                velocity = 524.287 if velocity >= 0 else -524.287
         data = self._fb.encode({
-            "Position": fb.counts, "Velocity": max(-524.287, min(524.287, fb.velocity)),
+            "Position": counts, "Velocity": velocity,
             "Counter": counter, "Enabled": int(self.state == ENABLED),
             "Fault": int(self.state == FAULT), "EncoderError": int(self.fault == FAULT_ENCODER)})
-        self._send(self._ids["DriveFeedback"], data)
+        fid = self._ids["DriveFeedback"]
+        if plan is None:
+            self._send(fid, data)
+            return
+        frames: list[bytes] = []
+        if plan.send:
+            if plan.wrong_length_first:
+                frames.append(data[:3])
+            if plan.stale_first and self._last_fb is not None:
+                self.inject.injected["stale"] += 1
+                frames.append(self._last_fb)
+            if plan.hold and self._held is None:
+                self._held = data
+            else:
+                frames.append(data)
+                if plan.duplicate:
+                    frames.append(data)
+                if self._held is not None:  # the one held back goes after this one
+                    frames.append(self._held)
+                    self._held = None
+            self._last_fb = data
+        for f in frames:
+            if plan.delay_s:
+                self._seq += 1
+                heapq.heappush(self.pending, (now + plan.delay_s, self._seq, fid, f))
+            else:
+                self._send(fid, f)
+
+    def flush_delayed(self, now: float) -> None:
+        while self.pending and self.pending[0][0] <= now:
+            _, _, fid, data = heapq.heappop(self.pending)
+            self._send(fid, data)
 
     def tick(self, now: float) -> None:
-        """Watchdog and heartbeat; call at least every few milliseconds."""
+        """Watchdog, heartbeat, delayed frames, injected faults; call every few milliseconds."""
         self.advance_to(now)
+        self.flush_delayed(now)
+        if self.state == ENABLED and self.t_enabled is not None:
+            kind = self.inject.due_fault(now - self.t_enabled)
+            if kind == "OverCurrent":
+                self.trip(FAULT_OVERCURRENT, "OverCurrent")
+            elif kind == "EncoderError":
+                self.trip(FAULT_ENCODER, "EncoderError")
         wd = self.cfg.drive.watchdog_ms * 1e-3
         if self.state == ENABLED and self.last_command is not None and \
                 now - self.last_command > wd:
@@ -145,10 +200,15 @@ class DriveNode:
         start = self.clock()
         poll = min(0.005, 0.5 * self.cfg.drive.watchdog_ms * 1e-3)
         while not should_stop():
-            msg = self.bus.recv(timeout=poll)
+            wait = poll if not self.pending else max(0.0, min(poll, self.pending[0][0] -
+                                                               self.clock()))
+            msg = self.bus.recv(timeout=wait)
+            # Everything already queued is handled before the watchdog looks: if this process
+            # was the one preempted, the commands did arrive in time, as on a real drive.
+            while msg is not None:
+                self.handle(msg, self.clock())
+                msg = self.bus.recv(timeout=0.0)
             now = self.clock()
-            if msg is not None:
-                self.handle(msg, now)
             self.tick(now)
             if duration is not None and now - start >= duration:
                 break

@@ -91,6 +91,10 @@ class BusConfig:
                                  doc="nominal bitrate, for the bus-load check (and interfaces "
                                      "that set it); null = 1000000 for the check")
     node_id: int = option(1, ge=0, le=15, doc="axis node id, the low 4 bits of every frame ID")
+    max_load_pct: float = option(80.0, unit="%", gt=0.0, le=100.0,
+                                 doc="the control traffic may use at most this share of the "
+                                     "bitrate (worst-case stuffing); sarcd refuses a higher "
+                                     "rate at start")
 
 
 @dataclass(frozen=True)

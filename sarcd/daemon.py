@@ -15,18 +15,19 @@ import math
 import time
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any
 
 import can
 
 from sarcd import config, trajectory
+from sarcd.busstats import worst_case_bits
 from sarcd.loop import Deadlines, Histogram
 from sarcd.metrics import summary as record_summary
 from sarcd.protocol import FrameError, Protocol
 from sarcd.record import COLUMNS, Recorder
 from sarcd.rt import RealtimeConfig, freeze_heap
-from sarcd.schema import option
+from sarcd.schema import ConfigError, option
 from sarcd.units import position_from_counts
 
 log = logging.getLogger("sarcd")
@@ -44,6 +45,11 @@ class DaemonConfig(config.LawConfig):
     loop: config.LoopConfig = option(config.LoopConfig(), doc="control loop timing")
     counts_per_rev: int = option(16384, unit="counts/rev", ge=4, le=2**24,
                                  doc="the drive's encoder resolution")
+    max_velocity: float = option(
+        200.0, unit="rad/s", gt=0.0,
+        doc="feedback implying a faster motion (its velocity, or its position step since the "
+            "last good sample) is implausible: counted, held like a missed one, and "
+            "max_missed_feedback in a row trip BadFeedback")
     realtime: RealtimeConfig = option(RealtimeConfig(), doc="scheduling, memory locking")
     keep_seconds: float = option(120.0, unit="s", gt=0.0,
                                  doc="history kept in memory for the summary when not "
@@ -51,6 +57,45 @@ class DaemonConfig(config.LawConfig):
 
 
 class StartupError(RuntimeError):
+    pass
+
+
+def bus_load_pct(cfg: DaemonConfig) -> float:
+    """Worst-case share of the bitrate taken by the control frames and both heartbeats."""
+    proto_len = {"Sync": 1, "CurrentCommand": 4, "DriveFeedback": 8}
+    cycle = sum(worst_case_bits(n) for n in proto_len.values())
+    heartbeats = worst_case_bits(8) * (cfg.loop.status_rate_hz + 100.0)  # drive's at most
+    bitrate = cfg.bus.bitrate or 1_000_000
+    return 100.0 * (cycle * cfg.loop.rate_hz + heartbeats) / bitrate
+
+
+def check(cfg: DaemonConfig, source: str) -> None:
+    """What the per-key schema cannot see: the rate against the bitrate."""
+    load = bus_load_pct(cfg)
+    if load > cfg.bus.max_load_pct:
+        raise ConfigError(source, "loop.rate_hz",
+                          f"{cfg.loop.rate_hz:g} Hz needs up to {load:.0f}% of "
+                          f"{cfg.bus.bitrate or 1_000_000} bit/s, above bus.max_load_pct "
+                          f"{cfg.bus.max_load_pct:g}%; lower the rate or raise the bitrate")
+
+
+# What a reload may change at a cycle boundary: the law's gains and limits. Everything else
+# shapes the bus, the schedule or the meaning of the estimates, and needs a restart.
+RELOADABLE = ("sarc", "pd")
+
+
+def reload_changes(old: DaemonConfig, new: DaemonConfig) -> list[str]:
+    """The reloadable sections that differ; ReloadError names a change that needs a restart."""
+    fixed = [f.name for f in fields(DaemonConfig) if f.name not in RELOADABLE and
+             getattr(old, f.name) != getattr(new, f.name)]
+    if fixed:
+        raise ReloadError(f"{', '.join(fixed)} changed; that needs a restart")
+    if old.sarc.initial != new.sarc.initial:
+        raise ReloadError("sarc.initial changed; initial estimates apply only at start")
+    return [name for name in RELOADABLE if getattr(old, name) != getattr(new, name)]
+
+
+class ReloadError(ValueError):
     pass
 
 
@@ -79,6 +124,7 @@ class Daemon:
                  sleep: Callable[[float], None] = time.sleep,
                  on_state: Callable[[int, str], None] | None = None,
                  on_healthy_cycle: Callable[[], None] | None = None,
+                 reload: Callable[[], DaemonConfig | None] | None = None,
                  keep_all: bool = False) -> None:
         self.bus = bus
         self.cfg = cfg
@@ -93,10 +139,15 @@ class Daemon:
         self.fault: str | None = None
         self.on_state = on_state
         self.on_healthy_cycle = on_healthy_cycle
+        self.reload = reload
+        self.reload_requested = False
+        self.reloads: Counter[str] = Counter()
         self.law_state = self.ctrl.initial()
         self.last_current = 0.0
         self.consecutive_missed = 0
+        self.consecutive_bad = 0
         self.missed_feedback = 0
+        self.last_good: tuple[int, int] | None = None  # (cycle, counts) of the last good sample
         self.cycles = 0
         self.bad_frames: Counter[str] = Counter()
         self.faults: Counter[str] = Counter()
@@ -111,6 +162,26 @@ class Daemon:
         self._codec = {n: self.proto[n] for n in self.proto.messages}
         self._next_status = 0.0
         self.realtime: dict[str, str] = {}
+
+    # -- configuration --------------------------------------------------------------------
+    def apply_reload(self) -> None:
+        """At a cycle boundary: new gains from the reload callback, adaptation state kept."""
+        self.reload_requested = False
+        new = self.reload() if self.reload is not None else None
+        if new is None:
+            self.reloads["rejected"] += 1
+            return
+        try:
+            changed = reload_changes(self.cfg, new)
+        except ReloadError as exc:
+            self.reloads["rejected"] += 1
+            log.error("reload rejected, running on the old configuration: %s", exc)
+            return
+        self.cfg = new
+        self.ctrl = config.make_controller(new)
+        self.reloads["applied"] += 1
+        log.info("reload applied at cycle %d: %s (adaptation state kept)", self.sched.k,
+                 ", ".join(changed) or "no change")
 
     # -- state ----------------------------------------------------------------------------
     def _set_state(self, state: int) -> None:
@@ -189,7 +260,11 @@ class Daemon:
             # Past the deadline, still take what has already arrived: if it was this process
             # that was preempted, the drive's answer is waiting in the socket and is valid.
             remaining = max(0.0, deadline - self.clock())
-            msg = self.bus.recv(timeout=remaining)
+            try:
+                msg = self.bus.recv(timeout=remaining)
+            except (can.CanError, OSError) as exc:  # the interface went down or away
+                self.trip("BusError", f"receive failed: {exc}")
+                return None
             if msg is None:
                 return None
             t_rx = self.clock()
@@ -226,25 +301,39 @@ class Daemon:
             return
         fb, t_rx = got
         self.consecutive_missed = 0
+        if not self.plausible(k, fb):
+            self.bad_frames["implausible"] += 1
+            self.consecutive_bad += 1
+            if self.consecutive_bad >= self.cfg.loop.max_missed_feedback:
+                self.trip("BadFeedback", f"{self.consecutive_bad} implausible feedbacks in a "
+                                         "row")
+                return
+            self.warn.warn("implausible", "implausible feedback in cycle %d (position %d, "
+                           "velocity %.3f), holding %.3f A", counter, int(fb["Position"]),
+                           fb["Velocity"], self.last_current)
+            self.send_command(self.last_current, enable=True)
+            return
+        self.consecutive_bad = 0
+        self.last_good = (k, int(fb["Position"]))
+        if fb["EncoderError"]:  # the more specific of the two bits the drive sets together
+            self.trip("EncoderError", "drive reports an encoder error")
+            return
         if fb["Fault"]:
             self.trip("DriveFault", "feedback carries the drive's fault bit")
-            return
-        if fb["EncoderError"]:
-            self.trip("EncoderError", "drive reports an encoder error")
             return
         t = (k - self.k_enable) * self.period
         q = position_from_counts(int(fb["Position"]), self.cfg.counts_per_rev)
         qdot = fb["Velocity"]
         ref = self.ref_of(t)
         out = self.ctrl.step(self.law_state, t, q, qdot, ref)
-        if not math.isfinite(out.current):
-            self.trip("NonFinite", f"law produced {out.current}")
+        est = self.ctrl.estimates(out.state)
+        if not (math.isfinite(out.current) and all(map(math.isfinite, est.values()))):
+            self.trip("NonFinite", f"law produced current {out.current}, estimates {est}")
             return
         self.law_state = out.state
         self.send_command(out.current, enable=True)
         self.latency.add((self.clock() - t_rx) * 1e6)
         self.last_current = out.current
-        est = self.ctrl.estimates(out.state)
         nan = math.nan
         self.recorder.add((t, ref.q, ref.v, q, qdot, out.current, out.e, out.r, out.rho,
                            est.get("J", nan), est.get("B_plus_kvis", nan),
@@ -254,9 +343,38 @@ class Daemon:
         if self.on_healthy_cycle is not None:
             self.on_healthy_cycle()
 
+    def plausible(self, k: int, fb: dict[str, float]) -> bool:
+        vmax = self.cfg.max_velocity
+        if abs(fb["Velocity"]) > vmax:
+            return False
+        if self.last_good is None:
+            return True
+        k0, c0 = self.last_good
+        # Two counts of slack: quantisation at both ends.
+        reach = vmax * (k - k0) * self.period * self.cfg.counts_per_rev / (2 * math.pi) + 2
+        return abs(int(fb["Position"]) - c0) <= reach
+
+    def warm_up(self) -> None:
+        """Run the per-cycle code once before the first deadline, results discarded.
+
+        A first call pays for page faults and lazy set-up: in the emulated CI guest the first
+        law step took 11 ms against 0.5 ms for the next ones, enough to miss five deadlines.
+        """
+        state = self.ctrl.initial()
+        for k in range(20):
+            ref = self.ref_of(k * self.period)
+            state = self.ctrl.step(state, k * self.period, ref.q, ref.v, ref).state
+            self.ctrl.estimates(state)
+        for codec in self._codec.values():
+            zero = {s.name: min(max(0.0, s.minimum if s.minimum is not None else 0.0),
+                                s.maximum if s.maximum is not None else 0.0)
+                    for s in codec.signals}
+            codec.decode(codec.encode(zero))
+
     def run(self, duration: float | None = None,
             should_stop: Callable[[], bool] = lambda: False) -> int:
         """Run until stopped, ``duration`` seconds of Running, or a fault. Returns the exit code."""
+        self.warm_up()
         freeze_heap()
         self.send_command(0.0, enable=False)  # output off, and clear a fault latched earlier
         self._set_state(WAIT_FEEDBACK)
@@ -264,6 +382,8 @@ class Daemon:
         t_begin = self.clock()
         try:
             while not (self.stop_requested or should_stop()):
+                if self.reload_requested:
+                    self.apply_reload()
                 now = self.sched.wait()
                 self.cycle(now)
                 self.send_status(now)
@@ -304,6 +424,6 @@ class Daemon:
             "send_errors": self.send_errors, "state": STATE_NAMES[self.state],
             "fault": self.fault, "rate_hz": self.cfg.loop.rate_hz,
             "drive_status": self.drive_state, "realtime": self.realtime,
-            "cpu_s": time.process_time(),
+            "cpu_s": time.process_time(), "reloads": dict(self.reloads),
         })
         return out

@@ -71,9 +71,13 @@ def render(cols: Cols, outdir: str | Path, *, label: str = "SARC",
     _save(fig, out / "fig08_friction_torque.png", written)
 
     if _has(cols, "J_hat"):
-        fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
-        names = (("J_hat", "J^ (A s²/rad)", "J"), ("B_plus_kvis_hat", "(B+k_vis)^ (A s/rad)",
-                 "B_plus_kvis"), ("tau_st_hat", "τ_st^ (A)", "tau_st"))
+        # A record rebuilt from CAN frames has only the estimates ControllerStatus carries.
+        names = [n for n in (("J_hat", "J^ (A s²/rad)", "J"),
+                             ("B_plus_kvis_hat", "(B+k_vis)^ (A s/rad)", "B_plus_kvis"),
+                             ("tau_st_hat", "τ_st^ (A)", "tau_st")) if _has(cols, n[0])]
+        fig, axes = plt.subplots(len(names), 1, figsize=(8, 2.4 * len(names) + 0.5),
+                                 sharex=True, squeeze=False)
+        axes = axes[:, 0]
         for ax, (col, ylabel, key) in zip(axes, names, strict=True):
             ax.plot(t, cols[col], color="C0", label="estimate")
             if truth and key in truth:

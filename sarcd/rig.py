@@ -27,6 +27,8 @@ from pathlib import Path
 
 UDP_GROUP = "239.74.163.2"  # python-can's UdpMulticastBus.DEFAULT_GROUP_IPv4
 INSIDE_ENV = "SARC_RIG_NETNS"
+# Python start-up (imports, DBC) takes ~0.3 s here but tens of seconds in the emulated guest.
+START_TIMEOUT_S = 90.0
 
 
 class RigError(RuntimeError):
@@ -123,18 +125,20 @@ class Rig:
     workdir: Path
     procs: list[Proc] = field(default_factory=list)
 
-    def start(self, name: str, args: Sequence[str], stdout: Path | None = None) -> Proc:
+    def start(self, name: str, args: Sequence[str], stdout: Path | None = None,
+              env: dict[str, str] | None = None) -> Proc:
         log = self.workdir / f"{name}.log"
         out = open(stdout, "w") if stdout else subprocess.DEVNULL  # noqa: SIM115
         p = subprocess.Popen([*tool(name), *self.bus.args(), *args], stdout=out,
-                             stderr=open(log, "w"), cwd=self.workdir)  # noqa: SIM115
+                             stderr=open(log, "w"), cwd=self.workdir,  # noqa: SIM115
+                             env={**os.environ, **(env or {})})
         proc = Proc(name, p, log)
         self.procs.append(proc)
         return proc
 
     def start_emulator(self, *args: str, stdout: Path | None = None) -> Proc:
         proc = self.start("drive-emulator", list(args), stdout)
-        deadline = time.monotonic() + 10.0
+        deadline = time.monotonic() + START_TIMEOUT_S
         while "node " not in proc.stderr():  # its start-up line: the bus is open
             if proc.popen.poll() is not None or time.monotonic() > deadline:
                 raise RigError(f"drive-emulator did not start: {proc.stderr()[-2000:]}")
@@ -154,19 +158,22 @@ class Rig:
 
 
 def run_pair(bus: Bus, workdir: Path, duration: float, sarcd_args: Sequence[str] = (),
-             emulator_args: Sequence[str] = ()) -> dict:
-    """Emulator, then sarcd for ``duration`` s; returns sarcd's summary and the drive's counts."""
-    summary, record = workdir / "summary.json", workdir / "record.csv"
+             emulator_args: Sequence[str] = (), record: bool = True) -> dict:
+    """Emulator, then sarcd for ``duration`` s; returns sarcd's summary and the drive's counts.
+
+    Without ``record`` sarcd keeps only its bounded history (keep_seconds), as a service does.
+    """
+    summary, rec = workdir / "summary.json", workdir / "record.csv"
     with Rig(bus, workdir) as rig:
         emu = rig.start_emulator("--json", *emulator_args, stdout=workdir / "emulator.json")
         d = rig.start("sarcd", ["--duration", str(duration), "--summary", str(summary),
-                                "--record", str(record), *sarcd_args])
-        rc = d.wait(timeout=duration + 30.0)
+                                *(["--record", str(rec)] if record else []), *sarcd_args])
+        rc = d.wait(timeout=duration + START_TIMEOUT_S)
         emu.stop()
     if not summary.exists():
         raise RigError(f"sarcd exited {rc} without a summary: {d.stderr()[-2000:]}")
     result = {"sarcd_rc": rc, "summary": json.loads(summary.read_text()),
-              "record": str(record), "bus": bus.interface}
+              "record": str(rec) if record else None, "bus": bus.interface}
     emu_out = (workdir / "emulator.json").read_text().strip()
     result["emulator"] = json.loads(emu_out) if emu_out else {}
     return result

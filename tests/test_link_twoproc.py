@@ -2,12 +2,24 @@
 namespace on the host (root), and over SocketCAN vcan0 where the kernel has it (the CI guest).
 
 The loop runs at 500 Hz: two Python processes on two cores with other load beside them; the
-benchmark (bench/link.py) measures what rate this machine holds.
+benchmark (bench/link.py) measures what rate this machine holds. In the vcan guest (software
+emulation) Python runs 13-50x slower than on the host: the law step takes 0.5 ms instead of
+10 us, feedback-to-command latency is ~2 ms, and at 200 Hz or 100 Hz a fifth of the cycles
+overran, and starting any process (cansend, candump) stalls both for tens of milliseconds.
+tests/vcan/inside.sh therefore runs at SARC_VCAN_RATE=50 (no overrun in 250 cycles) with
+tests/vcan/sarcd-guest.yaml (25 missed feedbacks, 0.5 s, before FeedbackLost) and
+emulator-guest.yaml (plant at 1 kHz, which the guest can integrate in real time; a 200 ms
+command watchdog). sarc-sim with that set-up gives 9e-4 rad RMS over the last second of 5 s;
+the guest's 2 ms latency, a tenth of the period, adds a delay the simulator does not have: the
+bound is 4e-3 below 200 Hz (measured in the guest: 1.5e-3), 2e-3 at the host's 500 Hz
+(sarc-sim: 2.4e-4).
 """
 
 from __future__ import annotations
 
 import json
+import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -17,20 +29,27 @@ import pytest
 from sarcd import rig
 
 ROOT = Path(__file__).resolve().parent.parent
+VCAN_RATE = float(os.environ.get("SARC_VCAN_RATE", "500"))
+VCAN_CONFIGS = [arg for env, flag in (("SARC_VCAN_SARCD_CONFIG", "--sarcd-config"),
+                                       ("SARC_VCAN_EMULATOR_CONFIG", "--emulator-config"))
+                for arg in ((flag, os.environ[env]) if os.environ.get(env) else ())]
+NEED_VCAN = pytest.mark.skipif(not rig.have_vcan(), reason="no SocketCAN vcan0 here (the kernel "
+                               "has no CAN); runs in the vcan guest, see tests/vcan/")
 
 BUSES = [
     pytest.param("netns-udp", marks=[pytest.mark.netns, pytest.mark.skipif(
         not rig.can_netns(), reason="needs root and unshare for a private network namespace")]),
-    pytest.param("vcan", marks=[pytest.mark.vcan, pytest.mark.skipif(
-        not rig.have_vcan(), reason="no SocketCAN vcan0 here (the kernel has no CAN); "
-                                    "runs in the vcan guest, see tests/vcan/")]),
+    pytest.param("vcan", marks=[pytest.mark.vcan, NEED_VCAN]),
 ]
 
 
-def scenario(name: str, bus: str, tmp_path: Path, rate: float = 500.0) -> dict:
+def scenario(name: str, bus: str, tmp_path: Path) -> dict:
+    rate = VCAN_RATE if bus == "vcan" else 500.0
+    extra = VCAN_CONFIGS if bus == "vcan" else []
     proc = subprocess.run([sys.executable, "-m", "tests.twoproc", name, "--bus", bus, "--out",
-                           str(tmp_path), "--rate", str(rate)], capture_output=True, text=True,
-                          timeout=120, cwd=ROOT)
+                           str(tmp_path), "--rate", str(rate), *extra], capture_output=True,
+                          text=True,
+                          timeout=600, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
@@ -38,11 +57,12 @@ def scenario(name: str, bus: str, tmp_path: Path, rate: float = 500.0) -> dict:
 @pytest.mark.parametrize("bus", BUSES)
 def test_closed_loop_converges(bus: str, tmp_path: Path) -> None:
     r = scenario("converge", bus, tmp_path)
+    rate = VCAN_RATE if bus == "vcan" else 500.0
     s = r["summary"]
     assert r["sarcd_rc"] == 0 and s["faults"] == {}
-    assert s["rms_error_last_1s"] < 2e-3  # sarc-sim sampled: 2.4e-4
+    assert s["rms_error_last_1s"] < (2e-3 if rate >= 200 else 4e-3)  # see the module doc
     assert s["final_estimates"]["J"] == pytest.approx(2.0, rel=0.2)
-    assert r["emulator"]["frames"]["sync"] >= 2000
+    assert r["emulator"]["frames"]["sync"] >= 0.9 * 5.0 * rate
 
 
 @pytest.mark.parametrize("bus", BUSES)
@@ -71,3 +91,33 @@ def test_injected_bad_frames_are_counted(bus: str, tmp_path: Path) -> None:
     assert s["bad_frames"]["unknown_id"] == 5
     assert s["bad_frames"]["wrong_length"] == 5
     assert s["bad_frames"]["out_of_range"] == 5
+
+
+@pytest.mark.vcan
+@NEED_VCAN
+@pytest.mark.skipif(shutil.which("candump") is None, reason="needs can-utils")
+def test_candump_capture_is_decoded_and_replayed(tmp_path: Path) -> None:
+    from sarcd.candump import format_line, parse_line, read_log
+
+    r = scenario("candump_capture", "vcan", tmp_path)
+    assert r["sarcd_rc"] == 0 and r["dump_rc"] == 0, r["dump_stderr"]
+    lines = Path(r["candump_log"]).read_text().splitlines()
+    assert len(lines) >= 3 * r["summary"]["cycles"]  # Sync, feedback, command a cycle
+    for ln in lines:  # sarcdump writes candump's own lines, byte for byte
+        assert format_line(parse_line(ln)) == ln
+    st = r["stats"]
+    assert st["errors"] == {}  # every frame of the session is in the DBC
+    s = r["summary"]
+    assert st["messages"]["Sync[1]"]["count"] >= s["cycles"]
+    assert st["messages"]["CurrentCommand[1]"]["count"] >= s["cycles"]
+    assert st["messages"]["DriveFeedback[1]"]["count"] >= s["cycles"] - s["missed_feedback"]
+    assert st["messages"]["Sync[1]"]["rate_hz"] == pytest.approx(VCAN_RATE, rel=0.1)
+    # canplayer accepted sarcdump's --log and put the same frames back on vcan0.
+    assert r["canplayer_rc"] == 0, r["canplayer_stderr"]
+    sent = [(m.arbitration_id, bytes(m.data)) for m in read_log(r["sarcdump_log"])]
+    seen = [(m.arbitration_id, bytes(m.data)) for m in read_log(r["replayed_log"])]
+    assert seen == sent
+    keep = os.environ.get("SARC_VCAN_FIXTURES")
+    if keep:  # the guest hands real candump lines back as fixtures for tests/test_dump.py
+        Path(keep).mkdir(parents=True, exist_ok=True)
+        (Path(keep) / "candump-vcan.log").write_text("\n".join(lines[:60]) + "\n")

@@ -13,8 +13,11 @@ import argparse
 import json
 import os
 import signal
+import socket
+import subprocess
 import sys
 import time
+from contextlib import suppress
 from pathlib import Path
 
 import can
@@ -23,6 +26,9 @@ from sarcd import rig
 from sarcd.bus import open_bus
 from sarcd.config import BusConfig
 from sarcd.protocol import Protocol
+
+# sarcd options every scenario passes (set from --sarcd-config).
+SARCD_EXTRA: list[str] = []
 
 
 def wait_for(pred, timeout: float, what: str) -> None:
@@ -37,65 +43,155 @@ def running(proc: rig.Proc) -> bool:
     return "state Running" in proc.stderr()
 
 
-def converge(bus: rig.Bus, out: Path, rate: float) -> dict:
-    return rig.run_pair(bus, out, 5.0, ["--rate", str(rate)])
+def converge(bus: rig.Bus, out: Path, rate: float, emu: list[str]) -> dict:
+    return rig.run_pair(bus, out, 5.0, ["--rate", str(rate), *SARCD_EXTRA], emu)
 
 
-def watchdog_on_sigkill(bus: rig.Bus, out: Path, rate: float) -> dict:
+def watchdog_on_sigkill(bus: rig.Bus, out: Path, rate: float, emu: list[str]) -> dict:
     with rig.Rig(bus, out) as r:
-        emu = r.start_emulator("--json", stdout=out / "emulator.json")
-        d = r.start("sarcd", ["--rate", str(rate)])
-        wait_for(lambda: running(d), 15, "sarcd Running")
+        drive = r.start_emulator("--json", *emu, stdout=out / "emulator.json")
+        d = r.start("sarcd", ["--rate", str(rate), *SARCD_EXTRA])
+        wait_for(lambda: running(d), rig.START_TIMEOUT_S, "sarcd Running")
         time.sleep(0.5)
         d.stop(signal.SIGKILL)
-        time.sleep(0.3)  # six watchdog periods
-        emu.stop()
+        time.sleep(1.0)  # five times the longest watchdog used (200 ms in the guest)
+        drive.stop()
     return {"sarcd_rc": d.popen.returncode,
             "emulator": json.loads((out / "emulator.json").read_text())}
 
 
-def silent_drive(bus: rig.Bus, out: Path, rate: float) -> dict:
+def silent_drive(bus: rig.Bus, out: Path, rate: float, emu: list[str]) -> dict:
     summary = out / "summary.json"
     with rig.Rig(bus, out) as r:
-        emu = r.start_emulator("--json", stdout=out / "emulator.json")
-        d = r.start("sarcd", ["--rate", str(rate), "--summary", str(summary)])
-        wait_for(lambda: running(d), 15, "sarcd Running")
+        drive = r.start_emulator("--json", *emu, stdout=out / "emulator.json")
+        d = r.start("sarcd", ["--rate", str(rate), *SARCD_EXTRA, "--summary", str(summary)])
+        wait_for(lambda: running(d), rig.START_TIMEOUT_S, "sarcd Running")
         time.sleep(0.5)
-        emu.popen.send_signal(signal.SIGSTOP)  # the drive goes silent mid-run
+        drive.popen.send_signal(signal.SIGSTOP)  # the drive goes silent mid-run
         rc = d.wait(timeout=10)
-        emu.popen.send_signal(signal.SIGCONT)  # it now reads what sarcd sent meanwhile
+        drive.popen.send_signal(signal.SIGCONT)  # it now reads what sarcd sent meanwhile
         time.sleep(0.3)
-        emu.stop()
+        drive.stop()
     return {"sarcd_rc": rc, "summary": json.loads(summary.read_text()),
             "emulator": json.loads((out / "emulator.json").read_text())}
 
 
-def bad_frames(bus: rig.Bus, out: Path, rate: float) -> dict:
+def bad_frames(bus: rig.Bus, out: Path, rate: float, emu: list[str]) -> dict:
     summary = out / "summary.json"
     proto = Protocol()
     with rig.Rig(bus, out) as r:
-        r.start_emulator()
-        d = r.start("sarcd", ["--rate", str(rate), "--duration", "3", "--summary", str(summary)])
-        wait_for(lambda: running(d), 15, "sarcd Running")
-        inj = open_bus(BusConfig(interface=bus.interface, channel=bus.channel))
-        try:
-            fb = proto.ids["DriveFeedback"]
+        r.start_emulator(*emu)
+        d = r.start("sarcd", ["--rate", str(rate), *SARCD_EXTRA, "--duration", "5",
+                              "--summary", str(summary)])
+        wait_for(lambda: running(d), rig.START_TIMEOUT_S, "sarcd Running")
+        # Unknown ID, DriveFeedback of the wrong length, DriveStatus full of garbage.
+        frames = [(0x555, b"\xde\xad\xbe\xef"), (proto.ids["DriveFeedback"], b"\x01\x02\x03"),
+                  (proto.ids["DriveStatus"], b"\xff" * 8)]
+        if bus is rig.VCAN:  # on SocketCAN, inject with can-utils as an engineer would
             for _ in range(5):
-                inj.send(can.Message(arbitration_id=0x555, data=b"\xde\xad\xbe\xef",
-                                     is_extended_id=False))
-                inj.send(can.Message(arbitration_id=fb, data=b"\x01\x02\x03",
-                                     is_extended_id=False))
-                inj.send(can.Message(arbitration_id=proto.ids["DriveStatus"],
-                                     data=b"\xff" * 8, is_extended_id=False))
+                for fid, data in frames:
+                    subprocess.run(["cansend", bus.channel, f"{fid:03X}#{data.hex().upper()}"],
+                                   check=True, timeout=10)
                 time.sleep(0.05)
-        finally:
-            inj.shutdown()
-        rc = d.wait(timeout=20)
+        else:
+            inj = open_bus(BusConfig(interface=bus.interface, channel=bus.channel))
+            try:
+                for _ in range(5):
+                    for fid, data in frames:
+                        inj.send(can.Message(arbitration_id=fid, data=data,
+                                             is_extended_id=False))
+                    time.sleep(0.05)
+            finally:
+                inj.shutdown()
+        rc = d.wait(timeout=30)
     return {"sarcd_rc": rc, "summary": json.loads(summary.read_text())}
 
 
+def candump_capture(bus: rig.Bus, out: Path, rate: float, emu: list[str]) -> dict:
+    """A run recorded by can-utils' candump -L, decoded by sarcdump, replayed by canplayer."""
+    if bus is not rig.VCAN:
+        raise rig.RigError("candump needs SocketCAN")
+    log, replay = out / "candump.log", out / "replayed.log"
+    with open(log, "w") as fh:
+        cap = subprocess.Popen(["candump", "-L", bus.channel], stdout=fh)
+        try:
+            time.sleep(0.3)
+            result = rig.run_pair(bus, out / "run", 2.0, ["--rate", str(rate), *SARCD_EXTRA], emu)
+            time.sleep(0.3)
+        finally:
+            cap.terminate()
+            cap.wait(timeout=10)
+    dump = subprocess.run([*rig.tool("sarcdump"), str(log), "--quiet", "--stats", "--json",
+                           "--log", str(out / "sarcdump.log")],
+                          capture_output=True, text=True, timeout=120)
+    # canplayer must accept sarcdump's --log: replay it onto the bus and capture it again.
+    with open(replay, "w") as fh:
+        cap = subprocess.Popen(["candump", "-L", bus.channel], stdout=fh)
+        try:
+            time.sleep(0.3)
+            play = subprocess.run(["canplayer", "-I", str(out / "sarcdump.log")],
+                                  capture_output=True, text=True, timeout=60)
+            time.sleep(0.3)
+        finally:
+            cap.terminate()
+            cap.wait(timeout=10)
+    return {"summary": result["summary"], "sarcd_rc": result["sarcd_rc"],
+            "dump_rc": dump.returncode, "dump_stderr": dump.stderr[-2000:],
+            "stats": json.loads(dump.stdout.splitlines()[-1])["stats"] if dump.stdout else None,
+            "candump_log": str(log), "sarcdump_log": str(out / "sarcdump.log"),
+            "replayed_log": str(replay), "canplayer_rc": play.returncode,
+            "canplayer_stderr": play.stderr[-2000:]}
+
+
+def notify(bus: rig.Bus, out: Path, rate: float, emu: list[str]) -> dict:
+    """sarcd as systemd runs it: NOTIFY_SOCKET read here, SIGHUP twice, then SIGTERM."""
+    sock_path = out / "notify.sock"
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock.bind(str(sock_path))
+    sock.settimeout(0.05)
+    got: list[tuple[float, str]] = []
+
+    def drain(seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            with suppress(TimeoutError):
+                got.append((time.monotonic(), sock.recv(4096).decode()))
+
+    cfg = out / "sarcd.yaml"
+    cfg.write_text("sarc:\n  K_D: 2.5\n")
+    env = {"NOTIFY_SOCKET": str(sock_path), "WATCHDOG_USEC": "200000"}
+    marks: dict[str, float] = {}
+    with rig.Rig(bus, out) as r:
+        r.start_emulator(*emu)
+        d = r.start("sarcd", ["--rate", str(rate), "--config", str(cfg), "--summary",
+                              str(out / "summary.json")], env=env)  # its own config file
+        deadline = time.monotonic() + rig.START_TIMEOUT_S
+        while not any("READY=1" in m for _, m in got) and time.monotonic() < deadline:
+            drain(0.1)
+        marks["running_logged"] = time.monotonic() if running(d) else -1.0
+        drain(1.0)
+        cfg.write_text("sarc:\n  K_D: 3.0\n")  # a gain: applied, adaptation kept
+        marks["hup_good"] = time.monotonic()
+        d.popen.send_signal(signal.SIGHUP)
+        drain(0.7)
+        cfg.write_text("sarc:\n  K_T: 0.5\n")  # invalid: K_T must exceed 1
+        d.popen.send_signal(signal.SIGHUP)
+        drain(0.7)
+        cfg.write_text("counts_per_rev: 4096\n")  # valid, but needs a restart
+        d.popen.send_signal(signal.SIGHUP)
+        drain(0.7)
+        marks["term"] = time.monotonic()
+        d.popen.send_signal(signal.SIGTERM)
+        rc = d.wait(timeout=30)
+        drain(0.3)
+    sock.close()
+    return {"sarcd_rc": rc, "messages": got, "marks": marks, "log": d.stderr(),
+            "summary": json.loads((out / "summary.json").read_text())}
+
+
 SCENARIOS = {"converge": converge, "watchdog_on_sigkill": watchdog_on_sigkill,
-             "silent_drive": silent_drive, "bad_frames": bad_frames}
+             "silent_drive": silent_drive, "bad_frames": bad_frames,
+             "candump_capture": candump_capture, "notify": notify}
 
 
 def main() -> int:
@@ -104,6 +200,8 @@ def main() -> int:
     ap.add_argument("--bus", choices=("vcan", "netns-udp"), required=True)
     ap.add_argument("--out", required=True)
     ap.add_argument("--rate", type=float, default=500.0)
+    ap.add_argument("--sarcd-config", help="sarcd.yaml for the runs")
+    ap.add_argument("--emulator-config", help="emulator.yaml for the runs")
     args = ap.parse_args()
     if args.bus == "netns-udp" and os.environ.get(rig.INSIDE_ENV) != "1":
         cmd = rig.in_private_namespace([sys.executable, "-m", "tests.twoproc", *sys.argv[1:]])
@@ -113,7 +211,10 @@ def main() -> int:
     bus = rig.VCAN if args.bus == "vcan" else rig.UDP
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    result = SCENARIOS[args.scenario](bus, out, args.rate)
+    emu = ["--config", str(Path(args.emulator_config).resolve())] if args.emulator_config else []
+    if args.sarcd_config:  # the rate flag still wins over the file
+        SARCD_EXTRA.extend(["--config", str(Path(args.sarcd_config).resolve())])
+    result = SCENARIOS[args.scenario](bus, out, args.rate, emu)
     sys.stdout.write(json.dumps(result) + "\n")
     return 0
 

@@ -2,20 +2,25 @@
 
 Each cycle it sends Sync, waits for the drive's DriveFeedback, runs the control law and sends
 CurrentCommand. On SIGINT/SIGTERM, at --duration, or on a fault it commands zero current and
-disables the drive before exiting."""
+disables the drive before exiting. SIGHUP re-reads --config and applies changed gains at a cycle
+boundary, keeping the adaptation; a file that is invalid or changes anything else is rejected
+and the old configuration stays. Under systemd (Type=notify) it reports READY once the first
+valid feedback has arrived, pings the watchdog from healthy cycles, and sends STATUS lines."""
 
 from __future__ import annotations
 
 import logging
 import signal
 import sys
+import time
 from dataclasses import replace
 from typing import Any
 
 from sarcd import config, rt
 from sarcd.bus import BusOpenError, open_bus
 from sarcd.cli.common import EXIT_OK, EXIT_RUNTIME, EXIT_USAGE, Parser, setup_logging, write_json
-from sarcd.daemon import Daemon, DaemonConfig, StartupError
+from sarcd.daemon import RUNNING, STATE_NAMES, Daemon, DaemonConfig, StartupError, check
+from sarcd.notify import Notifier
 from sarcd.record import write_csv
 from sarcd.schema import ConfigError
 
@@ -42,6 +47,9 @@ def parser() -> Parser:
     p.add_argument("--config", metavar="FILE", help="sarcd.yaml (schema: config/sarcd.yaml)")
     p.add_argument("--check-config", metavar="FILE",
                    help="validate FILE and exit 0 if usable, 2 if not; touches no bus")
+    p.add_argument("--wait-bus", type=float, default=0.0, metavar="S",
+                   help="retry opening the bus for up to S seconds, with back-off (for a "
+                        "service started before its interface is up); default: fail at once")
     p.add_argument("--duration", type=float, metavar="S",
                    help="stop after S seconds of closed-loop control")
     p.add_argument("--summary", metavar="FILE", help="write the run's figures as JSON")
@@ -53,6 +61,12 @@ def parser() -> Parser:
 
 def build_config(args: Any) -> DaemonConfig:
     cfg = config.load(DaemonConfig, args.config) if args.config else DaemonConfig()
+    cfg = with_flags(cfg, args)
+    check(cfg, args.config or "defaults")
+    return cfg
+
+
+def with_flags(cfg: DaemonConfig, args: Any) -> DaemonConfig:
     bus = config.override(cfg.bus, "command line", channel=args.iface, interface=args.interface,
                           bitrate=args.bitrate, node_id=args.node_id)
     loop = config.override(cfg.loop, "command line", rate_hz=args.rate)
@@ -66,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
     setup_logging(args.verbose)
     if args.check_config:
         try:
-            config.load(DaemonConfig, args.check_config)
+            check(config.load(DaemonConfig, args.check_config), args.check_config)
         except ConfigError as exc:
             log.error("%s", exc)
             return EXIT_USAGE
@@ -80,20 +94,51 @@ def main(argv: list[str] | None = None) -> int:
     if args.duration is not None and args.duration <= 0:
         log.error("--duration must be positive")
         return EXIT_USAGE
+    notifier = Notifier()
     try:
-        bus = open_bus(cfg.bus)
+        bus = open_with_retry(cfg, args.wait_bus, notifier)
     except BusOpenError as exc:
         log.error("%s", exc)
+        notifier.stopping(f"bus error: {exc}")
         return EXIT_RUNTIME
-    daemon = Daemon(bus, cfg, keep_all=bool(args.record))
+
+    def reload() -> DaemonConfig | None:
+        if not args.config:
+            log.error("reload rejected: sarcd was started without --config")
+            return None
+        notifier.reloading()
+        try:
+            new = build_config(args)
+        except ConfigError as exc:
+            log.error("reload rejected, running on the old configuration: %s", exc)
+            new = None
+        notifier.reloaded(f"state {STATE_NAMES[daemon.state]}")
+        return new
+
+    def on_state(state: int, name: str) -> None:
+        if state == RUNNING:
+            notifier.ready(f"Running: node {cfg.bus.node_id} on {cfg.bus.channel} at "
+                           f"{cfg.loop.rate_hz:g} Hz")
+        elif name in ("Fault", "Stopped"):
+            notifier.stopping(f"{name}{': ' + daemon.fault if daemon.fault else ''}")
+        else:
+            notifier.status(f"state {name}")
+
+    daemon = Daemon(bus, cfg, keep_all=bool(args.record), on_state=on_state,
+                    on_healthy_cycle=notifier.watchdog, reload=reload)
     daemon.realtime = rt.apply(cfg.realtime)
 
     def stop(signum: int, _frame: Any) -> None:
         log.info("%s: stopping at the next cycle boundary", signal.Signals(signum).name)
         daemon.stop_requested = True
 
+    def hup(_signum: int, _frame: Any) -> None:
+        log.info("SIGHUP: reloading %s at the next cycle boundary", args.config)
+        daemon.reload_requested = True
+
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
+    signal.signal(signal.SIGHUP, hup)
     log.info("node %d on %s %s at %g Hz, controller %s (%s)", cfg.bus.node_id,
              cfg.bus.interface, cfg.bus.channel, cfg.loop.rate_hz, cfg.controller, cfg.preset)
     try:
@@ -103,6 +148,7 @@ def main(argv: list[str] | None = None) -> int:
         rc = EXIT_RUNTIME
     finally:
         bus.shutdown()
+        notifier.close()
     report = daemon.summary()
     if args.summary:
         write_json(args.summary, report)
@@ -114,6 +160,24 @@ def main(argv: list[str] | None = None) -> int:
              report["cycles"], report["overruns"], report["missed_feedback"],
              report["latency_us"]["p99"], report["faults"] or "none")
     return rc
+
+
+def open_with_retry(cfg: DaemonConfig, wait_s: float, notifier: Notifier) -> Any:
+    """Open the bus; with ``wait_s`` > 0 retry with doubling back-off, logging each try."""
+    deadline = time.monotonic() + wait_s
+    delay = 0.1
+    while True:
+        try:
+            return open_bus(cfg.bus)
+        except BusOpenError as exc:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise
+            delay = min(delay, left)
+            log.warning("%s; retrying in %.1f s", exc, delay)
+            notifier.status(f"waiting for {cfg.bus.channel}: {exc}")
+            time.sleep(delay)
+            delay = min(delay * 2, 5.0)
 
 
 if __name__ == "__main__":

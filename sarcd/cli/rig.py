@@ -35,6 +35,9 @@ def parser() -> Parser:
     p.add_argument("--out", default="out/rig", metavar="DIR", help="summary, record, figures")
     p.add_argument("--json", action="store_true", help="print the combined result as JSON")
     p.add_argument("--no-plot", action="store_true", help="skip the figures")
+    p.add_argument("--no-record", action="store_true",
+                   help="no record.csv (and no figures): sarcd keeps only its bounded history, "
+                        "as a service does; for long soaks")
     return p
 
 
@@ -69,7 +72,8 @@ def main(argv: list[str] | None = None) -> int:
         pin = (["--mlockall", "--cpus", "0"], ["--mlockall", "--cpus", "1"]) if args.pin else \
             ([], [])
         result = rig.run_pair(bus, out, args.duration,
-                              ["--rate", str(args.rate), *rt_args, *pin[0]], [*rt_args, *pin[1]])
+                              ["--rate", str(args.rate), *rt_args, *pin[0]], [*rt_args, *pin[1]],
+                              record=not args.no_record)
     except rig.RigError as exc:
         log.error("%s", exc)
         return EXIT_RUNTIME
@@ -81,7 +85,7 @@ def main(argv: list[str] | None = None) -> int:
     ratio = s.get("rms_error_half", float("nan")) / result["sim_sampled"]["rms_error_half"]
     result["rms_error_half_ratio_to_sim"] = ratio
     write_json(str(out / "rig-result.json"), result)
-    if not args.no_plot and Path(result["record"]).exists():
+    if not args.no_plot and result["record"] and Path(result["record"]).exists():
         plots.render(read_csv(result["record"]), out / "figures", label="sarcd over " + kind)
     if args.json:
         write_json("-", result)

@@ -1,0 +1,203 @@
+"""sarcdump: candump-style inspection of sarcd traffic, decoded with the project's DBC.
+
+SOURCE is a live bus channel (vcan0, can0, ...) or a recorded log: candump -L text (.log), or
+any format python-can reads (.asc, .blf, .trc, ...). Each frame prints as candump -L prints it,
+then the decoded message: name, node, signals with units and value-table names. Unknown IDs and
+frames that do not match the DBC are shown with the reason, never dropped."""
+
+from __future__ import annotations
+
+import json
+import logging
+import signal
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any, TextIO
+
+import can
+
+from sarcd import config
+from sarcd.bus import BusOpenError, open_bus
+from sarcd.busstats import TrafficStats
+from sarcd.candump import LogFormatError, format_line, read_log
+from sarcd.cli.common import EXIT_OK, EXIT_RUNTIME, EXIT_USAGE, Parser, setup_logging
+from sarcd.daemon import DaemonConfig
+from sarcd.decode import Decoded, decode
+from sarcd.protocol import DEFAULT_DBC, Protocol
+from sarcd.schema import ConfigError
+
+log = logging.getLogger("sarcdump")
+
+
+def parser() -> Parser:
+    p = Parser("sarcdump", __doc__.strip(), epilog="""filters (--filter, repeatable, any may match):
+  NAME      a DBC message name, e.g. DriveFeedback
+  0xID      a frame ID, e.g. 0x121
+  node=N    every message of axis node N
+
+examples:
+  sarcdump vcan0
+  sarcdump vcan0 --log session.log --duration 10 --quiet --stats
+  sarcdump session.log --filter DriveFeedback --json
+  sarcdump session.log --stats --bitrate 1000000
+  sarcdump session.log --plot figures/     (or a sarcd --record CSV)""")
+    p.add_argument("source", help="bus channel (live) or log file")
+    p.add_argument("--interface", default="socketcan",
+                   help="python-can interface for a live channel (default socketcan)")
+    p.add_argument("--dbc", default=str(DEFAULT_DBC), help="DBC file (default: the project's)")
+    p.add_argument("--filter", action="append", default=[], metavar="F",
+                   help="show only matching frames (see below)")
+    p.add_argument("--json", action="store_true", help="one JSON object per frame on stdout")
+    p.add_argument("--log", metavar="FILE", help="also write the frames as a candump -L log")
+    p.add_argument("--stats", action="store_true",
+                   help="per-message count, rate, jitter, bus load and counter gaps at the end")
+    p.add_argument("--bitrate", type=int, default=1_000_000, metavar="N",
+                   help="bitrate for the bus load in --stats (default 1000000)")
+    p.add_argument("--quiet", action="store_true", help="no per-frame lines")
+    p.add_argument("--duration", type=float, metavar="S", help="live: stop after S seconds")
+    p.add_argument("--count", type=int, metavar="N", help="stop after N frames")
+    p.add_argument("--plot", metavar="DIR", help="write the paper-style figures of the session "
+                   "(from a log, or from a sarcd --record CSV as SOURCE)")
+    p.add_argument("--config", metavar="FILE", help="sarcd.yaml of the session, for --plot "
+                   "(trajectory, rate, encoder, node); default: the shipped defaults")
+    return p
+
+
+class Filter:
+    def __init__(self, specs: list[str], proto: Protocol) -> None:
+        self.names: set[str] = set()
+        self.ids: set[int] = set()
+        self.nodes: set[int] = set()
+        for spec in specs:
+            if spec.startswith("node="):
+                self.nodes.add(int(spec[5:]))
+            elif spec.lower().startswith("0x"):
+                self.ids.add(int(spec, 16))
+            elif spec in proto.messages:
+                self.names.add(spec)
+            else:
+                raise ValueError(f"--filter {spec!r}: not a message name "
+                                 f"({', '.join(proto.messages)}), 0xID or node=N")
+        self.all = not specs
+
+    def __call__(self, d: Decoded) -> bool:
+        return self.all or d.msg.arbitration_id in self.ids or d.name in self.names or (
+            d.node is not None and d.node in self.nodes)
+
+
+def live(args: Any) -> Iterator[can.Message]:
+    bus = open_bus(config.BusConfig(interface=args.interface, channel=args.source))
+    stop = []
+    signal.signal(signal.SIGINT, lambda *_: stop.append(1))
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+    end = time.monotonic() + args.duration if args.duration else None
+    try:
+        while not stop and (end is None or time.monotonic() < end):
+            msg = bus.recv(timeout=0.2)
+            if msg is not None:
+                if not isinstance(msg.channel, str):
+                    msg.channel = args.source
+                yield msg
+    finally:
+        bus.shutdown()
+
+
+def print_stats(report: dict[str, Any], out: TextIO) -> None:
+    def f(v: float | None, spec: str) -> str:
+        return "-" if v is None else format(v, spec)
+    out.write(f"{report['frames']} frames in {report['duration_s']:.3f} s, bus load "
+              f"{f(report['bus_load_pct'], '.2f')}% at {report['bitrate']} bit/s"
+              f"{', errors ' + str(report['errors']) if report['errors'] else ''}\n")
+    out.write(f"{'message':24} {'count':>8} {'rate Hz':>9} {'jit p50 us':>10} "
+              f"{'jit p99 us':>10} {'load %':>7} {'gaps':>5} {'lost':>5}\n")
+    for key, m in report["messages"].items():
+        out.write(f"{key:24} {m['count']:8d} {f(m['rate_hz'], '9.2f')} "
+                  f"{f(m['jitter_us_p50'], '10.1f')} {f(m['jitter_us_p99'], '10.1f')} "
+                  f"{f(m['bus_load_pct'], '7.3f')} {m['counter_gaps']:5d} "
+                  f"{m['counter_lost']:5d}\n")
+
+
+def plot(args: Any, decoded: list[Decoded], cfg: DaemonConfig) -> list[Path]:
+    from sarcd import logrecord, plots
+    from sarcd.record import read_csv
+
+    if Path(args.source).suffix.lower() == ".csv":
+        cols = read_csv(args.source)
+    else:
+        cols = logrecord.from_frames(decoded, cfg.bus.node_id, cfg.counts_per_rev,
+                                     1.0 / cfg.loop.rate_hz, cfg.trajectory)
+        if len(cols["t"]) == 0:
+            raise ValueError(f"no closed-loop cycles of node {cfg.bus.node_id} in "
+                             f"{args.source} (Sync/DriveFeedback/enabled CurrentCommand)")
+    return plots.render(cols, args.plot, label=f"{cfg.controller.upper()} (CAN)")
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    setup_logging(args.verbose)
+    try:
+        proto = Protocol(args.dbc)
+        filt = Filter(args.filter, proto)
+        cfg = config.load(DaemonConfig, args.config) if args.config else DaemonConfig()
+    except (OSError, ValueError, ConfigError) as exc:
+        log.error("%s", exc)
+        return EXIT_USAGE
+    is_file = Path(args.source).exists()
+    if args.plot and Path(args.source).suffix.lower() == ".csv":
+        written = plot(args, [], cfg)
+        log.info("wrote %d figures to %s", len(written), args.plot)
+        return EXIT_OK
+    stats = TrafficStats(args.bitrate)
+    logfh = open(args.log, "w") if args.log else None  # noqa: SIM115
+    decoded: list[Decoded] = []
+    n = 0
+    try:
+        for msg in read_log(args.source) if is_file else live(args):
+            d = decode(proto, msg)
+            if not filt(d):
+                continue
+            line = format_line(msg, msg.channel if isinstance(msg.channel, str) else None)
+            if logfh:
+                logfh.write(line + "\n")
+            if args.stats:
+                stats.add(d)
+            if args.plot:
+                decoded.append(d)
+            if not args.quiet:
+                sys.stdout.write(json.dumps(d.as_json(line)) + "\n" if args.json
+                                 else f"{line}  {d.text()}\n")
+            n += 1
+            if args.count and n >= args.count:
+                break
+    except LogFormatError as exc:
+        log.error("%s", exc)
+        return EXIT_RUNTIME
+    except BusOpenError as exc:
+        log.error("%s", exc)
+        return EXIT_RUNTIME
+    except (OSError, can.CanError) as exc:
+        log.error("%s: %s", args.source, exc)
+        return EXIT_RUNTIME
+    finally:
+        if logfh:
+            logfh.close()
+    if args.stats:
+        report = stats.report()
+        if args.json:
+            sys.stdout.write(json.dumps({"stats": report}) + "\n")
+        else:
+            print_stats(report, sys.stdout)
+    if args.plot:
+        try:
+            written = plot(args, decoded, cfg)
+        except ValueError as exc:
+            log.error("%s", exc)
+            return EXIT_RUNTIME
+        log.info("wrote %d figures to %s", len(written), args.plot)
+    return EXIT_OK
+
+
+if __name__ == "__main__":
+    sys.exit(main())

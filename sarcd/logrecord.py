@@ -1,0 +1,52 @@
+"""A control record rebuilt from the frames of a session, so a CAN log plots like a record.
+
+Each cycle is a Sync, the DriveFeedback that echoes its counter, and the enabled CurrentCommand
+with the same counter. Time is sarcd's own: cycles since the first enabled command (the counter
+unwrapped) times the period, not the frames' timestamps, whose jitter would show as error.
+The reference is not on the wire; it is recomputed from the daemon's configured trajectory.
+J^ and τ_st^ come from ControllerStatus at its low rate and are held between frames; the other
+estimates and the plant's truth are not on the bus and stay empty (NaN).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+
+import numpy as np
+
+from sarcd import trajectory
+from sarcd.decode import Decoded
+from sarcd.record import COLUMNS
+from sarcd.units import position_from_counts
+
+
+def from_frames(frames: Iterable[Decoded], node: int, counts_per_rev: int, period: float,
+                traj: trajectory.TrajectorySpec) -> dict[str, np.ndarray]:
+    ref_of = trajectory.make(traj)
+    feedback: dict[int, dict[str, float]] = {}
+    est = {"J_hat": math.nan, "tau_st_hat": math.nan}
+    k: int | None = None
+    last_counter = 0
+    rows: list[dict[str, float]] = []
+    for d in frames:
+        if d.error is not None or d.node != node:
+            continue
+        v = d.values
+        if d.name == "DriveFeedback":
+            feedback[int(v["Counter"])] = v
+        elif d.name == "ControllerStatus":
+            est = {"J_hat": v["JHat"], "tau_st_hat": v["TauStHat"]}
+        elif d.name == "CurrentCommand" and v["Enable"]:
+            fb = feedback.pop(int(v["Counter"]), None)
+            if fb is None:
+                continue  # a held command after a missed feedback: no new measurement
+            c = int(v["Counter"])
+            k = 0 if k is None else k + (c - last_counter) % 256
+            last_counter = c
+            t = k * period
+            ref = ref_of(t)
+            q = position_from_counts(int(fb["Position"]), counts_per_rev)
+            rows.append({"t": t, "qd": ref.q, "qd_dot": ref.v, "q": q, "qdot": fb["Velocity"],
+                         "i": v["Current"], "e": q - ref.q, **est})
+    return {c: np.array([r.get(c, math.nan) for r in rows], dtype=float) for c in COLUMNS}

@@ -1,0 +1,237 @@
+"""sarcdump: candump format, DBC decoding, logs, statistics and plots."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import can
+import pytest
+
+from sarcd.busstats import TrafficStats, frame_bits, stuff_bits
+from sarcd.candump import LogFormatError, format_line, parse_line, read_log
+from sarcd.cli import dump
+from sarcd.decode import decode
+from sarcd.protocol import Protocol
+from tests.harness import daemon, drive, new_channel
+
+ROOT = Path(__file__).resolve().parent.parent
+FIXTURES = ROOT / "tests" / "fixtures"
+PROTO = Protocol()
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
+    """A 2 s closed-loop session at 500 Hz, every frame written as a candump -L log."""
+    ch = new_channel()
+    tap = can.Bus(interface="virtual", channel=ch)
+    with drive(ch), daemon(ch) as d:
+        d.run(duration=2.0)
+    frames = []
+    while (m := tap.recv(timeout=0)) is not None:
+        frames.append(m)
+    tap.shutdown()
+    path = tmp_path_factory.mktemp("session") / "session.log"
+    path.write_text("".join(format_line(m, "vcan0") + "\n" for m in frames))
+    return path, d.summary()
+
+
+def run(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "sarcd.cli.dump", *args], capture_output=True,
+                          text=True, timeout=60, cwd=ROOT)
+
+
+SAMPLES = {
+    "Sync": {"Counter": 7},
+    "CurrentCommand": {"Current": -1.25, "Counter": 200, "Enable": 1},
+    "DriveFeedback": {"Position": -123456, "Velocity": 0.512, "Counter": 9, "Enabled": 1,
+                      "Fault": 0, "EncoderError": 0},
+    "DriveStatus": {"State": 2, "FaultCode": 1, "MeasuredCurrent": 0.5,
+                    "TimeSinceCommand": 51.2, "Heartbeat": 3},
+    "ControllerStatus": {"State": 2, "FaultCode": 0, "Overruns": 12, "JHat": 1.997,
+                         "TauStHat": 1.486},
+}
+
+
+@pytest.mark.parametrize("name", sorted(SAMPLES))
+def test_every_dbc_message_decodes_with_units_and_labels(name: str) -> None:
+    fid, data = PROTO.encode(name, SAMPLES[name])
+    d = decode(PROTO, can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+    assert d.error is None and d.name == name and d.node == 1
+    for k, v in SAMPLES[name].items():
+        assert d.values[k] == pytest.approx(v, abs=1e-9)
+    sig = PROTO.db.get_message_by_name(name)
+    assert d.units == {s.name: s.unit or "" for s in sig.signals}
+    if name == "DriveStatus":
+        assert d.labels == {"State": "Fault", "FaultCode": "CommandTimeout"}
+        assert "State=2 (Fault)" in d.text() and "TimeSinceCommand=51.2 ms" in d.text()
+
+
+def test_unknown_and_misshapen_frames_are_shown_with_the_reason() -> None:
+    unk = decode(PROTO, can.Message(arbitration_id=0x555, data=b"\x01", is_extended_id=False))
+    assert unk.error == "unknown_id" and "0x555" in unk.text()
+    short = decode(PROTO, can.Message(arbitration_id=0x121, data=b"\x01\x02\x03",
+                                      is_extended_id=False))
+    assert short.error == "wrong_length" and short.name == "DriveFeedback"
+    assert "3 bytes" in short.text()
+    bad = decode(PROTO, can.Message(arbitration_id=0x701, data=b"\xff" * 8,
+                                    is_extended_id=False))
+    assert bad.error == "out_of_range"
+
+
+def test_candump_format_matches_can_utils_byte_for_byte() -> None:
+    # Lines written by can-utils' candump -L over vcan0 in the CI guest (tests/vcan/).
+    lines = [ln for ln in (FIXTURES / "candump-vcan.log").read_text().splitlines() if ln]
+    assert len(lines) >= 20
+    for ln in lines:
+        assert format_line(parse_line(ln)) == ln
+
+
+def test_candump_format_details() -> None:
+    m = can.Message(timestamp=12.5, arbitration_id=0x1F, data=b"\xde\xad", is_extended_id=False)
+    assert format_line(m, "can1") == "(0000000012.500000) can1 01F#DEAD"
+    ext = can.Message(timestamp=1.0, arbitration_id=0x1ABCDE, data=b"", is_extended_id=True)
+    assert format_line(ext, "vcan0") == "(0000000001.000000) vcan0 001ABCDE#"
+    rtr = can.Message(timestamp=1.0, arbitration_id=0x123, is_remote_frame=True, dlc=4,
+                      is_extended_id=False)
+    assert format_line(rtr, "vcan0") == "(0000000001.000000) vcan0 123#R4"
+    assert parse_line(format_line(rtr, "vcan0")).dlc == 4
+
+
+@pytest.mark.parametrize("line,reason", [
+    ("(1.0) vcan0 121", "no '#'"),
+    ("(1.0) vcan0 12#00", "3 or 8 hex"),
+    ("(1.0) vcan0 121#0", "even number"),
+    ("(x) vcan0 121#00", "not a number"),
+    ("1.0 vcan0 121#00", "parentheses"),
+    ("(1.0) vcan0", "expected"),
+    ("(1.0) vcan0 121#" + "00" * 9, "too many"),
+])
+def test_corrupt_lines_are_rejected_with_the_reason(line: str, reason: str) -> None:
+    with pytest.raises(LogFormatError, match=reason):
+        parse_line(line, 4, "x.log")
+
+
+def test_corrupt_or_truncated_log_names_the_line(session, tmp_path: Path) -> None:
+    path, _ = session
+    lines = path.read_text().splitlines()
+    broken = tmp_path / "broken.log"
+    broken.write_text("\n".join(lines[:5]) + "\n" + lines[5][:-3] + "\n")  # cut mid-frame
+    p = run(str(broken), "--quiet")
+    assert p.returncode == 1
+    assert f"{broken}:6:" in p.stderr
+
+
+def test_session_log_round_trips_through_log_and_python_can(session, tmp_path: Path) -> None:
+    path, _ = session
+    out = tmp_path / "again.log"
+    p = run(str(path), "--quiet", "--log", str(out))
+    assert p.returncode == 0, p.stderr
+    assert out.read_text() == path.read_text()
+    ours = list(read_log(path))
+    theirs = list(can.LogReader(str(out)))  # python-can's candump reader
+    assert len(theirs) == len(ours) > 1000
+    for a, b in zip(ours, theirs, strict=True):
+        assert (a.arbitration_id, bytes(a.data)) == (b.arbitration_id, bytes(b.data))
+        assert a.timestamp == pytest.approx(b.timestamp, abs=1e-6)
+
+
+def test_cantools_decode_accepts_the_log(session) -> None:
+    path, _ = session
+    head = "".join(path.read_text().splitlines(keepends=True)[:50])
+    p = subprocess.run([sys.executable, "-m", "cantools", "decode", "--single-line",
+                        str(ROOT / "dbc" / "sarcd.dbc")], input=head, capture_output=True,
+                       text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
+    assert "Sync(Counter: " in p.stdout and "DriveFeedback(" in p.stdout
+
+
+def test_filter_and_json(session) -> None:
+    path, summary = session
+    p = run(str(path), "--filter", "DriveFeedback", "--json")
+    assert p.returncode == 0, p.stderr
+    objs = [json.loads(ln) for ln in p.stdout.splitlines()]
+    assert {o["message"] for o in objs} == {"DriveFeedback"}
+    assert len(objs) >= summary["cycles"] - summary["missed_feedback"]
+    first = objs[0]
+    assert first["id"] == 0x121 and first["signals"]["Position"]["unit"] == "counts"
+    assert first["candump"].startswith("(") and " vcan0 121#" in first["candump"]
+    assert run(str(path), "--filter", "NoSuchMessage").returncode == 2
+    by_node = run(str(path), "--filter", "node=2", "--quiet", "--stats", "--json")
+    assert json.loads(by_node.stdout)["stats"]["frames"] == 0
+
+
+def test_stats_count_rates_and_bus_load(session) -> None:
+    path, summary = session
+    p = run(str(path), "--quiet", "--stats", "--json", "--bitrate", "500000")
+    assert p.returncode == 0, p.stderr
+    st = json.loads(p.stdout)["stats"]
+    sync = st["messages"]["Sync[1]"]
+    # Every cycle sends one Sync; WaitFeedback and skipped slots account for the rest.
+    assert sync["count"] >= summary["cycles"]
+    assert sync["rate_hz"] == pytest.approx(500, rel=0.05)
+    assert sync["period_ms_p50"] == pytest.approx(2.0, rel=0.05)
+    assert st["messages"]["DriveStatus[1]"]["rate_hz"] == pytest.approx(10, rel=0.2)
+    # Sync (1 byte) + feedback (8) + command (4) at 500 Hz: about 47-50% of the bits below,
+    # so 20-30% of 500 kbit/s with stuffing.
+    assert 20.0 < st["bus_load_pct"] < 30.0
+    # Counter gaps: a Sync is missing exactly where an overrun skipped a slot; a feedback
+    # also where it was missed.
+    assert sync["counter_lost"] == summary["skipped_slots"]
+    assert st["messages"]["DriveFeedback[1]"]["counter_lost"] <= \
+        summary["missed_feedback"] + summary["skipped_slots"]
+    text = run(str(path), "--quiet", "--stats").stdout
+    assert "Sync[1]" in text and "bus load" in text
+
+
+def test_frame_bits_include_stuffing() -> None:
+    assert stuff_bits([0] * 5) == 1
+    assert stuff_bits([0] * 9) == 1
+    assert stuff_bits([0] * 10) == 2
+    assert stuff_bits([0, 0, 0, 0, 0, 1, 1, 1, 1]) == 2  # the stuff bit starts the next run
+    assert stuff_bits([0, 1] * 20) == 0
+    for n in range(9):
+        m = can.Message(arbitration_id=0x000, data=b"\x00" * n, is_extended_id=False)
+        base = 47 + 8 * n
+        assert base < frame_bits(m) <= base + (34 + 8 * n - 1) // 4
+    alt = can.Message(arbitration_id=0x555, data=b"\x55" * 8, is_extended_id=False)
+    assert frame_bits(alt) < frame_bits(can.Message(arbitration_id=0, data=b"\0" * 8,
+                                                    is_extended_id=False))
+
+
+def test_stats_counter_gaps() -> None:
+    st = TrafficStats(1_000_000)
+    for k, c in enumerate([1, 2, 3, 6, 7, 7, 8]):
+        fid, data = PROTO.encode("Sync", {"Counter": c})
+        st.add(decode(PROTO, can.Message(timestamp=k * 1e-3, arbitration_id=fid, data=data,
+                                         is_extended_id=False)))
+    m = st.report()["messages"]["Sync[1]"]
+    assert m["counter_gaps"] == 2 and m["counter_lost"] == 2
+
+
+def test_plot_from_a_session_log_and_from_a_record(session, tmp_path: Path) -> None:
+    path, summary = session
+    p = run(str(path), "--quiet", "--plot", str(tmp_path / "figs"), "--config",
+            str(ROOT / "tests" / "fixtures" / "sarcd-500hz.yaml"))
+    assert p.returncode == 0, p.stderr
+    pngs = sorted(f.name for f in (tmp_path / "figs").glob("*.png"))
+    assert {"fig04_position.png", "fig09_adaptation.png", "tracking_error_log.png"} <= set(pngs)
+    # The record rebuilt from the frames has the error the daemon measured.
+    from sarcd import logrecord
+    from sarcd.daemon import DaemonConfig
+    from sarcd.metrics import summary as record_summary
+
+    cfg = DaemonConfig()
+    cols = logrecord.from_frames((decode(PROTO, m) for m in read_log(path)), 1,
+                                 cfg.counts_per_rev, 1 / 500, cfg.trajectory)
+    rebuilt = record_summary(cols, 1 / 500)
+    assert rebuilt["rms_error_last_1s"] == pytest.approx(summary["rms_error_last_1s"], rel=0.05)
+    assert run(str(tmp_path / "none.log"), "--quiet").returncode == 1  # neither file nor bus
+
+
+def test_dump_help_and_version() -> None:
+    assert "candump" in run("--help").stdout
+    assert run("--version").stdout.startswith("sarcdump ")
+    assert dump.parser().parse_args(["vcan0"]).interface == "socketcan"

@@ -1,0 +1,243 @@
+"""sarcd as a service: sd_notify, signals and reload, configuration checks, systemd units."""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import threading
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from sarcd import rig, rt
+from sarcd.daemon import bus_load_pct
+from sarcd.notify import Notifier
+from tests.harness import daemon, daemon_config, drive, new_channel
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def sarcd(*args: str, **kw) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "sarcd.cli.daemon", *args], capture_output=True,
+                          text=True, timeout=60, cwd=ROOT, **kw)
+
+
+# -- sd_notify, for real ------------------------------------------------------------------------
+@pytest.mark.netns
+@pytest.mark.skipif(not rig.can_netns(), reason="needs root and unshare for a private netns")
+def test_sd_notify_ready_watchdog_reload_stopping(tmp_path: Path) -> None:
+    p = subprocess.run([sys.executable, "-m", "tests.twoproc", "notify", "--bus", "netns-udp",
+                        "--out", str(tmp_path), "--rate", "500"], capture_output=True, text=True,
+                       timeout=300, cwd=ROOT)
+    assert p.returncode == 0, p.stderr[-3000:]
+    r = json.loads(p.stdout.splitlines()[-1])
+    msgs = [(t, dict(kv.split("=", 1) for kv in m.split("\n"))) for t, m in r["messages"]]
+    kinds = [next(k for k in ("READY", "WATCHDOG", "STOPPING", "RELOADING", "STATUS") if k in m)
+             for _, m in msgs]
+    ready = kinds.index("READY")
+    # Before READY only status lines: the bus is open, no feedback yet.
+    assert set(kinds[:ready]) == {"STATUS"} and "WaitFeedback" in msgs[0][1]["STATUS"]
+    assert msgs[ready][1]["STATUS"].startswith("Running")
+    assert r["marks"]["running_logged"] > 0  # READY came once sarcd had logged Running
+    stopping = kinds.index("STOPPING")
+    assert msgs[stopping][0] >= r["marks"]["term"]
+    assert "WATCHDOG" not in kinds[:ready] and "WATCHDOG" not in kinds[stopping:]
+    # Pings at half of WATCHDOG_USEC (0.2 s) for ~3.1 s of Running.
+    assert 20 <= kinds.count("WATCHDOG") <= 40
+    assert kinds.count("RELOADING") == 3
+    assert r["sarcd_rc"] == 0 and r["summary"]["faults"] == {}
+    assert r["summary"]["reloads"] == {"applied": 1, "rejected": 2}
+    assert "reload applied" in r["log"] and "sarc (adaptation state kept)" in r["log"]
+    assert "sarc.K_T" in r["log"] and "counts_per_rev changed; that needs a restart" in r["log"]
+
+
+def test_notifier_protocol_details(tmp_path: Path) -> None:
+    name = f"sarcd-test-{os.getpid()}"
+    srv = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    srv.bind("\0" + name)  # abstract namespace, written @name in NOTIFY_SOCKET
+    srv.settimeout(1)
+    now = [0.0]
+    n = Notifier({"NOTIFY_SOCKET": "@" + name, "WATCHDOG_USEC": "1000000"}, clock=lambda: now[0])
+    n.ready("Running")
+    n.ready("again")  # READY once only
+    assert srv.recv(100).decode().startswith("READY=1\nSTATUS=Running\nMAINPID=")
+    for t in (0.0, 0.1, 0.4, 0.5, 0.9, 1.0):
+        now[0] = t
+        n.watchdog()
+    assert [srv.recv(100) for _ in range(3)] == [b"WATCHDOG=1"] * 3  # t = 0, 0.5, 1.0
+    srv.setblocking(False)
+    with pytest.raises(BlockingIOError):
+        srv.recv(100)
+    n.close()
+    srv.close()
+    other = Notifier({"NOTIFY_SOCKET": "/nonexistent", "WATCHDOG_USEC": "100",
+                      "WATCHDOG_PID": "1"})
+    assert other.watchdog_interval is None  # the watchdog is another process's
+    other.status("x")  # an unreachable socket is a warning, not a crash
+    assert other.failures == 1
+    assert not Notifier({}).enabled
+
+
+# -- reload and signals in process --------------------------------------------------------------
+def test_reload_applies_gains_and_keeps_adaptation() -> None:
+    ch = new_channel()
+    cfg = daemon_config()
+    new = replace(cfg, sarc=replace(cfg.sarc, K_D=3.0))
+    with drive(ch), daemon(ch, cfg) as d:
+        d.reload = lambda: new
+        seen = {}
+
+        def hup_later() -> None:
+            threading.Event().wait(1.0)
+            seen["before"] = d.ctrl.estimates(d.law_state)
+            d.reload_requested = True
+
+        threading.Thread(target=hup_later, daemon=True).start()
+        rc = d.run(duration=2.0)
+    s = d.summary()
+    assert rc == 0 and s["reloads"] == {"applied": 1} and s["faults"] == {}
+    assert d.ctrl.p.K_D == 3.0
+    # The adaptation went on from where it was: J^ had left its initial 1.0 before the reload
+    # and is not reset to it after.
+    assert seen["before"]["J"] > 1.3 and s["final_estimates"]["J"] > seen["before"]["J"] - 0.2
+    assert s["rms_error_last_1s"] < 2e-3
+
+
+def test_reload_rejects_what_needs_a_restart(caplog: pytest.LogCaptureFixture) -> None:
+    ch = new_channel()
+    cfg = daemon_config()
+    moved = replace(cfg, bus=replace(cfg.bus, node_id=3))
+    with drive(ch), daemon(ch, cfg) as d:
+        d.reload = lambda: moved
+        d.reload_requested = True
+        with caplog.at_level(logging.ERROR, logger="sarcd"):
+            rc = d.run(duration=0.5)
+    assert rc == 0 and d.summary()["reloads"] == {"rejected": 1}
+    assert d.cfg.bus.node_id == 1
+    assert "bus changed; that needs a restart" in caplog.text
+
+
+# -- configuration ------------------------------------------------------------------------------
+BAD_CONFIGS = [
+    ("loop:\n  rate: 100\n", "loop.rate", "unknown key"),
+    ("loop:\n  rate_hz: fast\n", "loop.rate_hz", "expected a number"),
+    ("sarc:\n  K_T: 1.0\n", "sarc.K_T", "must be greater than 1"),
+    ("pd:\n  kp: -1.0\n", "pd.kp", "must be greater than 0"),
+    ("trajectory:\n  amplitude: 0.1\n", "trajectory.kind", "must be one of"),
+    ("bus:\n  bitrate: 250000\n", "loop.rate_hz", "bus.max_load_pct"),
+    ("bus: [1, 2]\n", "bus", "expected a mapping"),
+    ("loop:\n  rate_hz: 100\n   bad indent: 1\n", "", "line 3"),
+]
+
+
+@pytest.mark.parametrize("text,key,reason", BAD_CONFIGS)
+def test_check_config_names_file_key_and_reason(tmp_path: Path, text: str, key: str,
+                                                reason: str) -> None:
+    f = tmp_path / "sarcd.yaml"
+    f.write_text(text)
+    p = sarcd("--check-config", str(f))
+    assert p.returncode == 2
+    assert f"{f}: {key}" in p.stderr and reason in p.stderr, p.stderr
+    # The same file at start: refused before any bus is touched.
+    p = sarcd("--config", str(f), "--iface", "nosuch0")
+    assert p.returncode == 2 and "cannot open" not in p.stderr
+
+
+def test_shipped_configs_are_valid_and_flags_override(tmp_path: Path) -> None:
+    assert sarcd("--check-config", str(ROOT / "config" / "sarcd.yaml")).returncode == 0
+    p = sarcd("--rate", "5000", "--iface", "nosuch0")
+    assert p.returncode == 2 and "command line: rate_hz" not in p.stderr
+    assert "loop.rate_hz" in p.stderr and "bus.max_load_pct" in p.stderr
+    assert sarcd("--rate", "9000").returncode == 2  # outside the schema's range
+    assert "rate_hz" in sarcd("--rate", "9000").stderr
+
+
+def test_bus_load_figures() -> None:
+    cfg = daemon_config(1000.0)
+    # Sync 65 + CurrentCommand 95 + DriveFeedback 135 bits worst case per cycle.
+    assert bus_load_pct(cfg) == pytest.approx((295 * 1000 + 135 * 110) / 1e4)
+    assert bus_load_pct(replace(cfg, bus=replace(cfg.bus, bitrate=500_000))) == \
+        pytest.approx(2 * bus_load_pct(cfg))
+
+
+def test_every_shipped_value_has_a_unit_comment() -> None:
+    for name in ("sarcd.yaml", "emulator.yaml", "paper.yaml"):
+        for n, line in enumerate((ROOT / "config" / name).read_text().splitlines(), 1):
+            body = line.split("#", 1)[0]
+            if ":" in body and body.split(":", 1)[1].strip():
+                assert "#" in line, f"{name}:{n}: value without a comment: {line!r}"
+
+
+# -- real-time settings -------------------------------------------------------------------------
+def test_realtime_refusal_is_a_warning(monkeypatch: pytest.MonkeyPatch,
+                                       caplog: pytest.LogCaptureFixture) -> None:
+    def refuse(*_a: object) -> None:
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    with caplog.at_level(logging.WARNING):
+        got = rt.apply(rt.RealtimeConfig(sched_fifo_priority=50))
+    assert got["sched"].startswith("normal (SCHED_FIFO refused")
+    assert "running with normal scheduling" in caplog.text
+
+
+@pytest.mark.skipif(os.geteuid() != 0 or shutil.which("setpriv") is None or
+                    not Path("/usr/bin/python3").exists(),
+                    reason="needs root, setpriv and the system python3 to drop privileges")
+def test_realtime_unprivileged_process_warns_and_runs() -> None:
+    # The system interpreter: the venv's may live under /root, which nobody cannot read.
+    code = (f"import logging,sys; sys.path.insert(0, {str(ROOT)!r});"
+            "logging.basicConfig(stream=sys.stderr);"
+            "from sarcd import rt; print(rt.apply(rt.RealtimeConfig(sched_fifo_priority=50,"
+            " mlockall=True, timer_slack_ns=1000)))")
+    p = subprocess.run(["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups",
+                        "--inh-caps=-all", "--bounding-set=-all", "prlimit", "--rtprio=0",
+                        "--memlock=65536", "/usr/bin/python3", "-c", code], capture_output=True,
+                       text=True, timeout=60, cwd=ROOT)
+    assert p.returncode == 0, p.stderr
+    assert "SCHED_FIFO 50 refused" in p.stderr and "mlockall refused" in p.stderr
+    assert "'timer_slack': '1000 ns'" in p.stdout  # needs no privilege
+
+
+# -- systemd units ------------------------------------------------------------------------------
+@pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="needs systemd-analyze")
+@pytest.mark.parametrize("unit", ["sarcd@can0.service", "drive-emulator@vcan0.service"])
+def test_systemd_units_verify(tmp_path: Path, unit: str) -> None:
+    # verify checks that ExecStart exists; a scratch root holds the installed layout.
+    root = tmp_path / "root"
+    (root / "etc/systemd/system").mkdir(parents=True)
+    (root / "opt/sarcd/bin").mkdir(parents=True)
+    (root / "bin").mkdir()
+    for exe in ("opt/sarcd/bin/sarcd", "opt/sarcd/bin/drive-emulator", "bin/kill"):
+        (root / exe).write_text("#!/bin/sh\n")
+        (root / exe).chmod(0o755)
+    shutil.copytree("/usr/lib/systemd/system", root / "usr/lib/systemd/system", symlinks=True)
+    for f in (ROOT / "systemd").glob("*.service"):
+        shutil.copy(f, root / "etc/systemd/system" / f.name)
+    p = subprocess.run(["systemd-analyze", "verify", f"--root={root}", unit],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0 and not p.stderr.strip(), p.stderr
+    text = (ROOT / "systemd" / (unit.split("@")[0] + "@.service")).read_text()
+    assert "RestrictAddressFamilies=AF_CAN AF_UNIX AF_NETLINK" in text
+    assert "NoNewPrivileges=yes" in text and "ProtectSystem=strict" in text
+
+
+def test_sarcd_unit_is_notify_with_watchdog_and_restart() -> None:
+    import configparser
+
+    unit = configparser.ConfigParser(strict=False, interpolation=None)
+    unit.optionxform = str  # type: ignore[assignment,method-assign]
+    unit.read(ROOT / "systemd" / "sarcd@.service")
+    svc = unit["Service"]
+    assert svc["Type"] == "notify" and svc["Restart"] == "on-failure"
+    assert svc["WatchdogSec"] and "--iface %i" in svc["ExecStart"]
+    assert svc["CapabilityBoundingSet"] == ""
+    net = configparser.ConfigParser()
+    net.read(ROOT / "systemd" / "80-vcan0.netdev")
+    assert net["NetDev"]["Kind"] == "vcan" and net["NetDev"]["Name"] == "vcan0"

@@ -2,7 +2,7 @@
 
     python bench/soak.py offline [--duration 3600] [--json bench/results/soak-offline.json]
     python bench/soak.py realtime [--duration 600] [--rate 1000] [--rt-priority 50]
-                                  [--json bench/results/soak-realtime.json]
+                                  [--sarcd-config FILE] [--json bench/results/soak-realtime.json]
 
 offline: the sampled paper scenario, and the slow trajectory (a 0.5 rad/s cosine) with friction
 hysteresis, each for an hour of simulated time. Reported: the range of every estimate, the RMS
@@ -47,13 +47,19 @@ def scenarios(duration: float) -> dict[str, sim.Scenario]:
             "cosine", replace(paper.trajectory.params, omega=0.5)),
         plant=replace(paper.plant, motor=replace(paper.plant.motor, friction=replace(
             fr, hysteresis=replace(fr.hysteresis, enabled=True)))))
-    return {"paper": paper, "slow_hysteresis": slow}
+    # The same with Psi^ leakage on (psi_sigma 0.01): see README "Reliability".
+    g = replace(slow.sarc.safeguards, psi_sigma=0.01)
+    slow_sigma = replace(slow, sarc=replace(slow.sarc, safeguards=g))
+    return {"paper": paper, "slow_hysteresis": slow, "slow_hysteresis_sigma": slow_sigma}
 
 
 def soak_report(cols: dict[str, np.ndarray], period: float) -> dict:
     t, e = cols["t"], cols["q"] - cols["qd"]
     minutes = int(t[-1] // 60)
     per_min = [float(np.sqrt(np.mean(e[(t >= 60 * m) & (t < 60 * (m + 1))] ** 2)))
+               for m in range(minutes)]
+    di = np.diff(cols["i"])
+    crd_min = [float(np.sqrt(np.mean(di[(t[1:] >= 60 * m) & (t[1:] < 60 * (m + 1))] ** 2)))
                for m in range(minutes)]
     first_settled, last = per_min[1], per_min[-1]
     ranges = {k: [float(np.nanmin(cols[k])), float(np.nanmax(cols[k]))] for k in ESTIMATES}
@@ -66,8 +72,10 @@ def soak_report(cols: dict[str, np.ndarray], period: float) -> dict:
         "all_finite": bool(all(np.isfinite(cols[k]).all() for k in ESTIMATES)),
         "current_rms_diff": crd,
         "current_rms_diff_ratio": crd["last_10pct"] / crd["first_10pct"],
-        "pass": bool(last <= 1.5 * first_settled and
-                     crd["last_10pct"] <= 1.5 * crd["first_10pct"] and
+        # The first minute holds the adaptation transient; growth is judged from the second.
+        "current_rms_diff_per_minute": crd_min,
+        "current_rms_diff_last_over_first_settled": crd_min[-1] / crd_min[1],
+        "pass": bool(last <= 1.5 * first_settled and crd_min[-1] <= 1.5 * crd_min[1] and
                      all(np.isfinite(cols[k]).all() for k in ESTIMATES)),
     }
 
@@ -84,7 +92,9 @@ def offline(args: argparse.Namespace) -> dict:
               f"minute 2 {rep['rms_first_settled_minute']:.3g}, last {rep['rms_last_minute']:.3g}"
               f" (x{rep['last_over_first_settled']:.2f}); current_rms_diff first/last 10% "
               f"{rep['current_rms_diff']['first_10pct']:.3g}/"
-              f"{rep['current_rms_diff']['last_10pct']:.3g}; "
+              f"{rep['current_rms_diff']['last_10pct']:.3g}, minute 2/last "
+              f"{rep['current_rms_diff_per_minute'][1]:.3g}/"
+              f"{rep['current_rms_diff_per_minute'][-1]:.3g}; "
               f"{'PASS' if rep['pass'] else 'FAIL'}", flush=True)
         del res
     return out
@@ -106,6 +116,8 @@ def realtime(args: argparse.Namespace) -> dict:
            str(args.rate), "--out", str(outdir), "--json", "--no-plot", "--no-record"]
     if args.rt_priority:
         cmd += ["--rt-priority", str(args.rt_priority)]
+    if args.sarcd_config:
+        cmd += ["--sarcd-config", args.sarcd_config]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, cwd=ROOT)
     samples: dict[str, list[tuple[float, int]]] = {"sarcd": [], "drive-emulator": []}
     done = threading.Event()
@@ -140,6 +152,7 @@ def realtime(args: argparse.Namespace) -> dict:
                          "max_kb": int(settled.max()),
                          "growth_mb": float(settled[-1] - settled[0]) / 1024}
     out = {"duration_s": args.duration, "rate_hz": args.rate, "cycles": s["cycles"],
+           "sarcd_config": args.sarcd_config, "sarcd_rc": result["sarcd_rc"],
            "overruns": s["overruns"], "overrun_pct": 100.0 * s["overruns"] / max(1, s["cycles"]),
            "missed_feedback": s["missed_feedback"], "faults": s["faults"],
            "latency_us": s["latency_us"], "period_jitter_us": s["period_jitter_us"],
@@ -156,6 +169,7 @@ def main() -> None:
     ap.add_argument("--duration", type=float)
     ap.add_argument("--rate", type=float, default=1000.0)
     ap.add_argument("--rt-priority", type=int, default=50)
+    ap.add_argument("--sarcd-config", help="realtime: sarcd.yaml for the daemon")
     ap.add_argument("--json")
     args = ap.parse_args()
     args.duration = args.duration or (3600.0 if args.mode == "offline" else 600.0)

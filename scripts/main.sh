@@ -10,5 +10,8 @@ mkdir -p out
     --json out/sim-summary.json --record out/sim-record.csv --plot out/sim-figures
 # vcan0 where the kernel has it, else udp_multicast in a private network namespace (root).
 # SCHED_FIFO where permitted; without the permission it is a logged warning, not an error.
-.venv/bin/sarc-rig --duration 10 --rate 1000 --rt-priority 50 --out out/rig
+# config/sarcd-vm.yaml rides through this VM's scheduler stalls (the misses are still counted
+# and printed); bench/link.py measures the defaults.
+.venv/bin/sarc-rig --duration 10 --rate 1000 --rt-priority 50 --out out/rig \
+    --sarcd-config config/sarcd-vm.yaml
 echo "simulator: out/sim-summary.json, out/sim-figures/; daemon: out/rig/summary.json, out/rig/figures/"

@@ -235,3 +235,25 @@ def test_dump_help_and_version() -> None:
     assert "candump" in run("--help").stdout
     assert run("--version").stdout.startswith("sarcdump ")
     assert dump.parser().parse_args(["vcan0"]).interface == "socketcan"
+
+
+def test_live_capture_with_stats(capsys: pytest.CaptureFixture, tmp_path: Path) -> None:
+    import threading
+
+    ch = new_channel()
+    with drive(ch), daemon(ch) as d:
+        th = threading.Thread(target=d.run, kwargs={"duration": 1.5}, daemon=True)
+        th.start()
+        rc = dump.main(["--interface", "virtual", ch, "--duration", "1.0", "--log",
+                        str(tmp_path / "live.log"), "--stats", "--filter", "Sync",
+                        "--filter", "DriveFeedback"])
+        th.join(timeout=10)
+    assert rc == 0
+    out = capsys.readouterr().out.splitlines()
+    frames = [ln for ln in out if ln.startswith("(")]
+    assert len(frames) > 500  # 500 Hz, two messages, a second
+    assert all(" Sync node 1: Counter=" in ln or " DriveFeedback node 1: " in ln
+               for ln in frames)
+    assert any(ln.startswith("Sync[1]") for ln in out)  # the --stats table at the end
+    logged = (tmp_path / "live.log").read_text().splitlines()
+    assert [ln.split("  ")[0] for ln in frames] == logged

@@ -241,3 +241,25 @@ def test_sarcd_unit_is_notify_with_watchdog_and_restart() -> None:
     net = configparser.ConfigParser()
     net.read(ROOT / "systemd" / "80-vcan0.netdev")
     assert net["NetDev"]["Kind"] == "vcan" and net["NetDev"]["Name"] == "vcan0"
+
+
+# -- the bus is not there ---------------------------------------------------------------------
+def test_missing_interface_is_a_clear_error_or_a_logged_retry() -> None:
+    p = sarcd("--iface", "nosuch0")
+    assert p.returncode == 1
+    assert "cannot open socketcan bus 'nosuch0'" in p.stderr
+    assert "Traceback" not in p.stderr
+    p = sarcd("--iface", "nosuch0", "--wait-bus", "1.0")
+    assert p.returncode == 1
+    retries = [ln for ln in p.stderr.splitlines() if "retrying in" in ln]
+    assert 3 <= len(retries) <= 6  # 0.1, 0.2, 0.4, then the rest of the second
+    assert retries[0].endswith("retrying in 0.1 s") and retries[1].endswith("retrying in 0.2 s")
+
+
+def test_logs_carry_journald_priorities_under_systemd() -> None:
+    env = {**os.environ, "JOURNAL_STREAM": "8:12345"}
+    p = sarcd("--iface", "nosuch0", env=env)
+    assert p.returncode == 1
+    assert p.stderr.splitlines()[-1].startswith("<3>sarcd: cannot open")
+    plain = sarcd("--check-config", str(ROOT / "config" / "sarcd.yaml"))
+    assert plain.stderr.startswith("INFO sarcd: ")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -26,10 +27,28 @@ class Parser(argparse.ArgumentParser):
         self.add_argument("-v", "--verbose", action="store_true", help="debug logging")
 
 
+# syslog priorities for sd-daemon(3) prefixes: journald stores them as the entry's level.
+SYSLOG_PRIORITY = {logging.CRITICAL: 2, logging.ERROR: 3, logging.WARNING: 4,
+                   logging.INFO: 6, logging.DEBUG: 7}
+
+
+class _Priority(logging.Filter):
+    def filter(self, record: logging.LogRecord) -> bool:
+        record.priority = SYSLOG_PRIORITY.get(record.levelno, 6)
+        return True
+
+
 def setup_logging(verbose: bool = False) -> None:
-    """One line per event on stderr with a level prefix (journald maps <N> prefixes)."""
+    """One line per event on stderr with a level prefix. Under systemd (stderr connected to
+    the journal, ``$JOURNAL_STREAM`` set) the prefix is sd-daemon's ``<N>``, so journalctl
+    shows and filters the level; elsewhere it is the level's name."""
+    journal = bool(os.environ.get("JOURNAL_STREAM"))
+    fmt = "<%(priority)d>%(name)s: %(message)s" if journal else \
+        "%(levelname)s %(name)s: %(message)s"
     logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO, stream=sys.stderr,
-                        format="%(levelname)s %(name)s: %(message)s", force=True)
+                        format=fmt, force=True)
+    for handler in logging.getLogger().handlers:
+        handler.addFilter(_Priority())
 
 
 def write_json(target: str, data: Any) -> None:

@@ -35,6 +35,8 @@ def parser() -> Parser:
     p.add_argument("--out", default="out/rig", metavar="DIR", help="summary, record, figures")
     p.add_argument("--json", action="store_true", help="print the combined result as JSON")
     p.add_argument("--no-plot", action="store_true", help="skip the figures")
+    p.add_argument("--sarcd-config", metavar="FILE", help="sarcd.yaml for the daemon "
+                   "(--rate and the real-time flags still win)")
     p.add_argument("--no-record", action="store_true",
                    help="no record.csv (and no figures): sarcd keeps only its bounded history, "
                         "as a service does; for long soaks")
@@ -71,8 +73,11 @@ def main(argv: list[str] | None = None) -> int:
         rt_args = ["--rt-priority", str(args.rt_priority)] if args.rt_priority else []
         pin = (["--mlockall", "--cpus", "0"], ["--mlockall", "--cpus", "1"]) if args.pin else \
             ([], [])
+        cfg_args = ["--config", str(Path(args.sarcd_config).resolve())] if args.sarcd_config \
+            else []
         result = rig.run_pair(bus, out, args.duration,
-                              ["--rate", str(args.rate), *rt_args, *pin[0]], [*rt_args, *pin[1]],
+                              [*cfg_args, "--rate", str(args.rate), *rt_args, *pin[0]],
+                              [*rt_args, *pin[1]],
                               record=not args.no_record)
     except rig.RigError as exc:
         log.error("%s", exc)

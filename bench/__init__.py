@@ -1,0 +1,1 @@
+"""Benchmarks: scripts that print measured figures and write JSON under bench/results/."""

@@ -160,6 +160,9 @@ class Daemon:
         self.k_enable = 0
         self.stop_requested = False
         self._codec = {n: self.proto[n] for n in self.proto.messages}
+        self._drive_encoder_code = next(  # from the DBC's value table, not a copy of it
+            k for k, v in self.proto["DriveStatus"].by_name["FaultCode"].choices.items()
+            if v == "EncoderError")
         self._next_status = 0.0
         self.realtime: dict[str, str] = {}
 
@@ -247,7 +250,10 @@ class Daemon:
         if name == "DriveStatus":
             self.drive_state = values
             if values["State"] == 2 and self.state == RUNNING:
-                self.trip("DriveFault", f"drive reports fault code {values['FaultCode']:.0f}")
+                # Whichever comes first, heartbeat or feedback bit, names the same fault.
+                kind = "EncoderError" if values["FaultCode"] == self._drive_encoder_code else \
+                    "DriveFault"
+                self.trip(kind, f"drive reports fault code {values['FaultCode']:.0f}")
             return None
         # Sync, CurrentCommand or ControllerStatus with our node id: someone else sent it.
         self.trip("ControllerConflict", f"{name} from another controller on node "

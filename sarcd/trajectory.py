@@ -67,7 +67,7 @@ def parse(data: Any, source: str = "<config>", prefix: str = "trajectory") -> Tr
     if not isinstance(data, Mapping):
         raise ConfigError(source, prefix, "expected a mapping with a 'kind' key")
     kind = data.get("kind")
-    if kind not in KINDS:
+    if not isinstance(kind, str) or kind not in KINDS:
         raise ConfigError(source, f"{prefix}.kind",
                           f"must be one of {', '.join(KINDS)}; got {kind!r}")
     rest = {k: v for k, v in data.items() if k != "kind"}

@@ -257,3 +257,19 @@ def test_live_capture_with_stats(capsys: pytest.CaptureFixture, tmp_path: Path) 
     assert any(ln.startswith("Sync[1]") for ln in out)  # the --stats table at the end
     logged = (tmp_path / "live.log").read_text().splitlines()
     assert [ln.split("  ")[0] for ln in frames] == logged
+
+
+@pytest.mark.parametrize("ext", ["asc", "blf", "csv"])
+def test_python_can_log_formats_decode_the_same(session, tmp_path: Path, ext: str) -> None:
+    path, _ = session
+    frames = list(read_log(path))[:300]
+    other = tmp_path / f"session.{ext}"
+    with can.Logger(str(other)) as writer:
+        for m in frames:
+            writer.on_message_received(m)
+    p = run(str(other), "--json")
+    assert p.returncode == 0, p.stderr
+    objs = [json.loads(ln) for ln in p.stdout.splitlines()]
+    assert [(o["id"], o["data"]) for o in objs] == \
+        [(m.arbitration_id, bytes(m.data).hex().upper()) for m in frames]
+    assert {o["message"] for o in objs} >= {"Sync", "DriveFeedback", "CurrentCommand"}

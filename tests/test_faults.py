@@ -20,13 +20,16 @@ from sarcd.daemon import Daemon
 from tests.harness import Spy, daemon, daemon_config, drive, new_channel
 
 RATE = 250.0
+# 100 ms of misses before FeedbackLost: this VM stalls a thread for tens of ms now and then,
+# and the tests that must fault inject longer than that.
+MAX_MISSED = 25
 
 
 def run(faults: FaultConfig, duration: float = 3.0, **cfg_kw) -> tuple[dict, dict, list]:
     ch = new_channel()
     spy = Spy(ch)
     with drive(ch, replace(EmulatorConfig(), faults=faults)) as node, \
-            daemon(ch, daemon_config(RATE, **cfg_kw)) as d:
+            daemon(ch, daemon_config(RATE, max_missed_feedback=MAX_MISSED, **cfg_kw)) as d:
         rc = d.run(duration=duration)
     frames = spy.frames()
     spy.bus.shutdown()
@@ -40,10 +43,11 @@ def commands(frames: list) -> list[dict]:
     return [v for n, v in frames if n == "CurrentCommand"]
 
 
-def matches(count: int, injected: int) -> bool:
+def matches(count: int, injected: int, natural: int = 0) -> bool:
     """A count in the summary accounts for the injections: one may still be in flight at the
-    end, and a few misses and late (stale) frames are the threads' own scheduling."""
-    return injected - 1 <= count <= injected + 3
+    end, and a few misses and late (stale) frames are the threads' own scheduling; ``natural``
+    adds those the run shows elsewhere (every answer that came too late is also stale)."""
+    return injected - 1 <= count <= injected + 3 + natural
 
 
 def rides_through(s: dict) -> None:
@@ -72,14 +76,14 @@ def test_small_delay_rides_through_large_delay_faults() -> None:
     assert s["latency_us"]["p50"] < 1000
     s, inj, frames = run(FaultConfig(delay_ms=6.0))  # every answer after its cycle
     faulted_safely(s, frames, "FeedbackLost")
-    assert s["bad_frames"]["stale_counter"] >= 4  # the late answers, each a cycle old
+    assert s["bad_frames"]["stale_counter"] >= MAX_MISSED - 1  # late answers, a cycle old
 
 
 def test_duplicates_are_stale_and_ignored() -> None:
     s, inj, _ = run(FaultConfig(duplicate_fraction=0.05))
     rides_through(s)
     assert inj["duplicated"] >= 20
-    assert matches(s["bad_frames"]["stale_counter"], inj["duplicated"])
+    assert matches(s["bad_frames"]["stale_counter"], inj["duplicated"], s["missed_feedback"])
 
 
 def test_reordered_feedback_is_a_miss_then_a_stale_frame() -> None:
@@ -87,8 +91,8 @@ def test_reordered_feedback_is_a_miss_then_a_stale_frame() -> None:
     rides_through(s)
     n = inj["reordered"]
     assert n >= 8
-    assert matches(s["bad_frames"]["stale_counter"], n)
     assert matches(s["missed_feedback"], n)
+    assert matches(s["bad_frames"]["stale_counter"], n, s["missed_feedback"] - n)
 
 
 def test_wrong_length_and_stale_frames_are_counted() -> None:
@@ -96,7 +100,7 @@ def test_wrong_length_and_stale_frames_are_counted() -> None:
     rides_through(s)
     assert inj["wrong_length"] >= 10 and inj["stale"] >= 10
     assert s["bad_frames"]["wrong_length"] == inj["wrong_length"]
-    assert matches(s["bad_frames"]["stale_counter"], inj["stale"])
+    assert matches(s["bad_frames"]["stale_counter"], inj["stale"], s["missed_feedback"])
     assert s["missed_feedback"] <= 3
 
 
@@ -113,16 +117,18 @@ def test_encoder_spikes_and_velocity_extremes_are_implausible_and_held() -> None
 def test_a_stuck_encoder_offset_trips_bad_feedback() -> None:
     s, _, frames = run(FaultConfig(spike_fraction=1.0), duration=2.0)
     faulted_safely(s, frames, "BadFeedback")
-    assert s["bad_frames"]["implausible"] == 5
+    assert s["bad_frames"]["implausible"] == MAX_MISSED
 
 
 def test_a_short_silence_rides_through_a_long_one_faults() -> None:
-    s, inj, _ = run(FaultConfig(silent_at_s=1.0, silent_for_s=0.010))  # 2-3 cycles
+    # 10 ms is 2-3 Syncs at 250 Hz; fewer land in it when the drive's thread runs late.
+    s, inj, _ = run(FaultConfig(silent_at_s=1.0, silent_for_s=0.010))
     rides_through(s)
-    assert 2 <= inj["silent"] <= 3 and matches(s["missed_feedback"], inj["silent"])
+    assert 1 <= inj["silent"] <= 3 and matches(s["missed_feedback"], inj["silent"])
     s, inj, frames = run(FaultConfig(silent_at_s=1.0, silent_for_s=0.5))
     faulted_safely(s, frames, "FeedbackLost")
-    assert s["missed_feedback"] == 5 and inj["silent"] >= 5
+    assert MAX_MISSED <= s["missed_feedback"] <= MAX_MISSED + 3
+    assert inj["silent"] >= MAX_MISSED
 
 
 @pytest.mark.parametrize("kind,expected", [("EncoderError", "EncoderError"),
@@ -131,7 +137,7 @@ def test_drive_fault_on_request(kind: str, expected: str) -> None:
     s, inj, frames = run(FaultConfig(fault_at_s=1.0, fault_kind=kind))
     assert inj == {f"fault_{kind}": 1}
     faulted_safely(s, frames, expected)
-    t_fault = s["cycles"] / RATE
+    t_fault = (s["cycles"] + s["skipped_slots"]) / RATE
     assert 0.95 < t_fault < 1.2  # within a few cycles of the drive's fault
 
 

@@ -9,7 +9,7 @@ from dataclasses import replace
 import hypothesis.strategies as st
 import pytest
 import yaml
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 
 from sarcd import config
 from sarcd.control.base import Reference
@@ -73,6 +73,7 @@ yaml_trees = st.recursive(yaml_scalars, lambda kids: st.one_of(
 
 @FAST
 @given(yaml_trees)
+@example({"trajectory": {"kind": []}})  # found by this test: an unhashable kind crashed
 def test_random_config_loads_or_names_the_error(tree: object) -> None:
     try:
         cfg = config.from_dict(DaemonConfig, tree, "fuzz.yaml")

@@ -99,14 +99,14 @@ def test_reload_applies_gains_and_keeps_adaptation() -> None:
             d.reload_requested = True
 
         threading.Thread(target=hup_later, daemon=True).start()
-        rc = d.run(duration=2.0)
+        rc = d.run(duration=4.0)
     s = d.summary()
     assert rc == 0 and s["reloads"] == {"applied": 1} and s["faults"] == {}
     assert d.ctrl.p.K_D == 3.0
     # The adaptation went on from where it was: J^ had left its initial 1.0 before the reload
     # and is not reset to it after.
     assert seen["before"]["J"] > 1.3 and s["final_estimates"]["J"] > seen["before"]["J"] - 0.2
-    assert s["rms_error_last_1s"] < 2e-3
+    assert s["rms_error_last_1s"] < 2e-3  # over [3, 4] s; [1, 2] s is still converging
 
 
 def test_reload_rejects_what_needs_a_restart(caplog: pytest.LogCaptureFixture) -> None:

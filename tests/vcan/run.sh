@@ -18,7 +18,10 @@ if [ ${#need[@]} -gt 0 ]; then
     apt-get update -qq
     DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${need[@]}" >/dev/null
 fi
-[ -x .venv/bin/vng ] || .venv/bin/python -m pip install -q virtme-ng
+if [ ! -x .venv/bin/vng ]; then
+    .venv/bin/python -m pip install -q virtme-ng > .venv/pip-vng.log 2>&1 ||
+        { cat .venv/pip-vng.log >&2; exit 1; }
+fi
 kernel=$(ls /boot/vmlinuz-* | sort -V | tail -1)
 
 rm -rf "$R"

@@ -417,8 +417,8 @@ class Daemon:
         self.send_status(self.clock())
 
     def summary(self) -> dict[str, Any]:
-        cols = self.recorder.columns() if self.recorder.rows else {c: [] for c in COLUMNS}
-        out: dict[str, Any] = record_summary(cols, self.period) if self.recorder.rows else {}
+        cols = self.recorder.columns() if len(self.recorder) else {c: [] for c in COLUMNS}
+        out: dict[str, Any] = record_summary(cols, self.period) if len(self.recorder) else {}
         out.pop("stuck_time_s", None)
         out.update({
             "cycles": self.cycles, "overruns": self.sched.overruns,

@@ -10,7 +10,6 @@ q_true (rad), qdot_true (rad/s), friction (A), omega_abs (A, |residual| of eq. 1
 from __future__ import annotations
 
 import csv
-from collections import deque
 from pathlib import Path
 
 import numpy as np
@@ -26,20 +25,39 @@ ESTIMATE_COLUMNS = {"J": "J_hat", "B_plus_kvis": "B_plus_kvis_hat", "tau_st": "t
 class Recorder:
     """Collects rows in memory (cheap per cycle) and hands them out as columns.
 
-    With ``maxlen`` only the newest rows are kept, so a daemon that runs for days does not grow.
+    With ``maxlen`` only the newest rows are kept, in a preallocated array used as a ring, so a
+    daemon that runs for days neither grows nor allocates per cycle. (A deque of tuples did
+    neither leak nor stay flat: 120 s at 1 kHz held 2.6 M float objects, ~140 MB, and the RSS
+    crept up a further 16 MB over 8 minutes of churn.) Without it, every row is kept.
     """
 
     def __init__(self, maxlen: int | None = None) -> None:
-        self.rows: deque[tuple[float, ...]] = deque(maxlen=maxlen)
+        self.maxlen = maxlen
+        self._rows: list[tuple[float, ...]] = []
+        self._ring = np.empty((maxlen, len(COLUMNS))) if maxlen else None
+        self._count = 0
+
+    def __len__(self) -> int:
+        return min(self._count, self.maxlen) if self.maxlen else len(self._rows)
 
     def add(self, row: tuple[float, ...]) -> None:
-        self.rows.append(row)
+        if self._ring is None:
+            self._rows.append(row)
+        else:
+            self._ring[self._count % self._ring.shape[0]] = row
+        self._count += 1
 
     def columns(self) -> dict[str, np.ndarray]:
-        if not self.rows:
+        if not len(self):
             return {c: np.zeros(0) for c in COLUMNS}
-        data = np.asarray(self.rows, dtype=float)
-        return {c: data[:, k] for k, c in enumerate(COLUMNS)}
+        if self._ring is None:
+            data = np.asarray(self._rows, dtype=float)
+        elif self._count <= self._ring.shape[0]:
+            data = self._ring[:self._count]
+        else:
+            i = self._count % self._ring.shape[0]
+            data = np.concatenate((self._ring[i:], self._ring[:i]))
+        return {c: data[:, k].copy() for k, c in enumerate(COLUMNS)}
 
 
 def write_csv(path: str | Path, cols: dict[str, np.ndarray]) -> None:

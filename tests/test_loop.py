@@ -49,3 +49,22 @@ def test_histogram_percentiles() -> None:
     assert h.percentile(50) == 50 and h.percentile(99) == 99 and h.max == 100
     h.add(5000.0)  # beyond the bins: counted in the top bin, max kept exactly
     assert h.max == 5000.0 and h.percentile(100) == 1000
+
+
+def test_bounded_recorder_keeps_the_newest_rows_in_order() -> None:
+    from sarcd.record import COLUMNS, Recorder
+
+    rec = Recorder(maxlen=5)
+    assert len(rec) == 0 and len(rec.columns()["t"]) == 0
+    for k in range(3):
+        rec.add((float(k),) * len(COLUMNS))
+    assert len(rec) == 3 and list(rec.columns()["t"]) == [0.0, 1.0, 2.0]
+    for k in range(3, 12):
+        rec.add((float(k),) * len(COLUMNS))
+    cols = rec.columns()
+    assert len(rec) == 5 and list(cols["t"]) == [7.0, 8.0, 9.0, 10.0, 11.0]
+    assert list(cols["omega_abs"]) == list(cols["t"])
+    unbounded = Recorder()
+    for k in range(12):
+        unbounded.add((float(k),) * len(COLUMNS))
+    assert len(unbounded) == 12 and unbounded.columns()["t"][-1] == 11.0

@@ -56,7 +56,10 @@ def drive(channel: str, cfg: EmulatorConfig | None = None) -> Iterator[DriveNode
 
 
 def daemon_config(rate_hz: float = 500.0, **loop: float) -> DaemonConfig:
+    """The tests' sarcd: 25 missed cycles before FeedbackLost (50 ms at 500 Hz), because this
+    VM stalls a thread for tens of ms now and then; tests of the trip itself set it."""
     cfg = DaemonConfig()
+    loop = {"max_missed_feedback": 25, **loop}
     return replace(cfg, loop=replace(cfg.loop, rate_hz=rate_hz, **loop))
 
 

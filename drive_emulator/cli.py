@@ -21,7 +21,15 @@ from drive_emulator.faults import FaultConfig
 from drive_emulator.node import DriveNode
 from sarcd import config, rt
 from sarcd.bus import BusOpenError, open_bus
-from sarcd.cli.common import EXIT_OK, EXIT_RUNTIME, EXIT_USAGE, Parser, setup_logging
+from sarcd.cli.common import (
+    EXIT_OK,
+    EXIT_RUNTIME,
+    EXIT_USAGE,
+    Parser,
+    add_realtime_flags,
+    realtime_from_flags,
+    setup_logging,
+)
 from sarcd.schema import ConfigError, as_dict, build
 
 log = logging.getLogger("drive-emulator")
@@ -33,12 +41,7 @@ def parser() -> Parser:
     p.add_argument("--iface", metavar="CHANNEL", help="bus channel (bus.channel)")
     p.add_argument("--interface", help="python-can interface (bus.interface)")
     p.add_argument("--node-id", type=int, metavar="N", help="axis node id 0..15")
-    p.add_argument("--rt-priority", type=int, metavar="N",
-                   help="SCHED_FIFO priority 1..99 (realtime.sched_fifo_priority)")
-    p.add_argument("--cpus", type=lambda v: tuple(int(c) for c in v.split(",")),
-                   metavar="N[,N]", help="CPU affinity (realtime.cpu_affinity)")
-    p.add_argument("--mlockall", action="store_true", default=None,
-                   help="lock memory (realtime.mlockall)")
+    add_realtime_flags(p)
     p.add_argument("--plant-rate", type=float, metavar="HZ",
                    help="plant integration rate (plant.rate_hz); lower it only on a machine too "
                         "slow to integrate 20 kHz in real time")
@@ -71,9 +74,7 @@ def main(argv: list[str] | None = None) -> int:
                if args.config else EmulatorConfig())
         cfg = replace(cfg, bus=config.override(cfg.bus, "command line", channel=args.iface,
                                                interface=args.interface, node_id=args.node_id),
-                      realtime=config.override(cfg.realtime, "command line",
-                                               sched_fifo_priority=args.rt_priority,
-                                               cpu_affinity=args.cpus, mlockall=args.mlockall),
+                      realtime=realtime_from_flags(cfg.realtime, args),
                       plant=config.override(cfg.plant, "command line", rate_hz=args.plant_rate),
                       faults=config.override(cfg.faults, "--inject",
                                              **parse_inject(args.inject)))

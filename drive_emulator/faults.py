@@ -69,13 +69,11 @@ class Injector:
         self.rng = random.Random(cfg.seed)
         self.injected: Counter[str] = Counter()
         self.fault_raised = False
-
-    @property
-    def active(self) -> bool:
-        c = self.cfg
-        return any((c.drop_fraction, c.delay_ms, c.duplicate_fraction, c.reorder_fraction,
-                    c.silent_at_s is not None, c.wrong_length_fraction, c.stale_fraction,
-                    c.spike_fraction, c.velocity_extreme_fraction, c.fault_at_s is not None))
+        # Read on every Sync: decided once, the configuration is frozen.
+        self.active = any((cfg.drop_fraction, cfg.delay_ms, cfg.duplicate_fraction,
+                           cfg.reorder_fraction, cfg.silent_at_s is not None,
+                           cfg.wrong_length_fraction, cfg.stale_fraction, cfg.spike_fraction,
+                           cfg.velocity_extreme_fraction, cfg.fault_at_s is not None))
 
     def _hit(self, fraction: float) -> bool:
         return fraction > 0.0 and self.rng.random() < fraction

@@ -53,6 +53,7 @@ class DriveNode:
         self._last_fb: bytes | None = None
         self._ids = self.proto.ids
         self._fb = self.proto["DriveFeedback"]
+        self._vmax = self._fb.by_name["Velocity"].maximum  # what the frame can carry
         self._status = self.proto["DriveStatus"]
 
     # -- time -----------------------------------------------------------------------------
@@ -119,11 +120,11 @@ class DriveNode:
         fb = self.plant.feedback()
         injecting = self.inject.active and self.state == ENABLED and self.t_enabled is not None
         plan = self.inject.plan(now - self.t_enabled) if injecting else None
-        counts, velocity = fb.counts, max(-524.287, min(524.287, fb.velocity))
+        counts, velocity = fb.counts, max(-self._vmax, min(self._vmax, fb.velocity))
         if plan is not None:
             counts += plan.spike
             if plan.velocity_extreme:
-                velocity = 524.287 if velocity >= 0 else -524.287
+                velocity = self._vmax if velocity >= 0 else -self._vmax
         data = self._fb.encode({
             "Position": counts, "Velocity": velocity,
             "Counter": counter, "Enabled": int(self.state == ENABLED),

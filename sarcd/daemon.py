@@ -60,11 +60,14 @@ class StartupError(RuntimeError):
     pass
 
 
-def bus_load_pct(cfg: DaemonConfig) -> float:
-    """Worst-case share of the bitrate taken by the control frames and both heartbeats."""
-    proto_len = {"Sync": 1, "CurrentCommand": 4, "DriveFeedback": 8}
-    cycle = sum(worst_case_bits(n) for n in proto_len.values())
-    heartbeats = worst_case_bits(8) * (cfg.loop.status_rate_hz + 100.0)  # drive's at most
+def bus_load_pct(cfg: DaemonConfig, proto: Protocol | None = None) -> float:
+    """Worst-case share of the bitrate taken by the control frames and both heartbeats, with
+    the frame lengths the DBC gives."""
+    proto = proto or Protocol(node_id=cfg.bus.node_id)
+    cycle = sum(worst_case_bits(proto[n].length) for n in ("Sync", "CurrentCommand",
+                                                           "DriveFeedback"))
+    heartbeats = (worst_case_bits(proto["ControllerStatus"].length) * cfg.loop.status_rate_hz +
+                  worst_case_bits(proto["DriveStatus"].length) * 100.0)  # the drive's at most
     bitrate = cfg.bus.bitrate or 1_000_000
     return 100.0 * (cycle * cfg.loop.rate_hz + heartbeats) / bitrate
 

@@ -11,6 +11,8 @@ from pathlib import Path
 from typing import Any
 
 from sarcd import __version__
+from sarcd.config import override
+from sarcd.rt import RealtimeConfig
 
 EXIT_OK, EXIT_RUNTIME, EXIT_USAGE = 0, 1, 2
 
@@ -36,6 +38,21 @@ class _Priority(logging.Filter):
     def filter(self, record: logging.LogRecord) -> bool:
         record.priority = SYSLOG_PRIORITY.get(record.levelno, 6)
         return True
+
+
+def add_realtime_flags(p: argparse.ArgumentParser) -> None:
+    """The flags over the ``realtime:`` section, the same in every process of the loop."""
+    p.add_argument("--rt-priority", type=int, metavar="N",
+                   help="SCHED_FIFO priority 1..99 (realtime.sched_fifo_priority)")
+    p.add_argument("--cpus", type=lambda v: tuple(int(c) for c in v.split(",")),
+                   metavar="N[,N]", help="CPU affinity (realtime.cpu_affinity)")
+    p.add_argument("--mlockall", action="store_true", default=None,
+                   help="lock memory (realtime.mlockall)")
+
+
+def realtime_from_flags(section: RealtimeConfig, args: argparse.Namespace) -> RealtimeConfig:
+    return override(section, "command line", sched_fifo_priority=args.rt_priority,
+                    cpu_affinity=args.cpus, mlockall=args.mlockall)
 
 
 def setup_logging(verbose: bool = False) -> None:

@@ -18,7 +18,16 @@ from typing import Any
 
 from sarcd import config, rt
 from sarcd.bus import BusOpenError, open_bus
-from sarcd.cli.common import EXIT_OK, EXIT_RUNTIME, EXIT_USAGE, Parser, setup_logging, write_json
+from sarcd.cli.common import (
+    EXIT_OK,
+    EXIT_RUNTIME,
+    EXIT_USAGE,
+    Parser,
+    add_realtime_flags,
+    realtime_from_flags,
+    setup_logging,
+    write_json,
+)
 from sarcd.daemon import RUNNING, STATE_NAMES, Daemon, DaemonConfig, StartupError, check
 from sarcd.notify import Notifier
 from sarcd.record import write_csv
@@ -38,12 +47,7 @@ def parser() -> Parser:
     p.add_argument("--bitrate", type=int, metavar="N", help="bitrate in bit/s (bus.bitrate)")
     p.add_argument("--node-id", type=int, metavar="N", help="axis node id 0..15 (bus.node_id)")
     p.add_argument("--rate", type=float, metavar="HZ", help="control rate (loop.rate_hz)")
-    p.add_argument("--rt-priority", type=int, metavar="N",
-                   help="SCHED_FIFO priority 1..99 (realtime.sched_fifo_priority)")
-    p.add_argument("--cpus", type=lambda v: tuple(int(c) for c in v.split(",")),
-                   metavar="N[,N]", help="CPU affinity (realtime.cpu_affinity)")
-    p.add_argument("--mlockall", action="store_true", default=None,
-                   help="lock memory (realtime.mlockall)")
+    add_realtime_flags(p)
     p.add_argument("--config", metavar="FILE", help="sarcd.yaml (schema: config/sarcd.yaml)")
     p.add_argument("--check-config", metavar="FILE",
                    help="validate FILE and exit 0 if usable, 2 if not; touches no bus")
@@ -70,8 +74,7 @@ def with_flags(cfg: DaemonConfig, args: Any) -> DaemonConfig:
     bus = config.override(cfg.bus, "command line", channel=args.iface, interface=args.interface,
                           bitrate=args.bitrate, node_id=args.node_id)
     loop = config.override(cfg.loop, "command line", rate_hz=args.rate)
-    realtime = config.override(cfg.realtime, "command line", sched_fifo_priority=args.rt_priority,
-                               cpu_affinity=args.cpus, mlockall=args.mlockall)
+    realtime = realtime_from_flags(cfg.realtime, args)
     return replace(cfg, bus=bus, loop=loop, realtime=realtime)
 
 

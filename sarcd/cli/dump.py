@@ -171,10 +171,7 @@ def main(argv: list[str] | None = None) -> int:
             n += 1
             if args.count and n >= args.count:
                 break
-    except LogFormatError as exc:
-        log.error("%s", exc)
-        return EXIT_RUNTIME
-    except BusOpenError as exc:
+    except (LogFormatError, BusOpenError) as exc:
         log.error("%s", exc)
         return EXIT_RUNTIME
     except (OSError, can.CanError) as exc:

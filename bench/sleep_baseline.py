@@ -1,6 +1,9 @@
 """How late a bare Python 1 kHz sleep loop wakes on this machine: the floor under sarcd's jitter.
 
-    python bench/sleep_baseline.py [--seconds 10] [--fifo PRIO]
+    python bench/sleep_baseline.py [--seconds 10] [--fifo PRIO] [--json FILE]
+
+A wake-up later than one period (1000 us) is a cycle sarcd would count as an overrun even with
+no work in it.
 """
 
 from __future__ import annotations
@@ -9,6 +12,7 @@ import argparse
 import json
 import os
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -26,18 +30,23 @@ def measure(seconds: float, period: float = 0.001) -> dict:
     return {"cycles": n, "p50_us": float(np.percentile(late, 50)),
             "p99_us": float(np.percentile(late, 99)), "p999_us": float(np.percentile(late, 99.9)),
             "max_us": float(late.max()), "over_700us": int((late > 700).sum()),
-            "over_1000us": int((late > 1000).sum())}
+            "over_1000us": int((late > 1000).sum()),
+            "over_1000us_pct": 100.0 * float((late > 1000).sum()) / n}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--fifo", type=int, metavar="PRIO")
+    ap.add_argument("--json", metavar="FILE", help="also write the figures to FILE")
     args = ap.parse_args()
     if args.fifo:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.fifo))
-    print(json.dumps({"sched": f"FIFO {args.fifo}" if args.fifo else "normal",
-                      **measure(args.seconds)}))
+    out = json.dumps({"sched": f"FIFO {args.fifo}" if args.fifo else "normal",
+                      "seconds": args.seconds, **measure(args.seconds)})
+    print(out)
+    if args.json:
+        Path(args.json).write_text(out + "\n")
 
 
 if __name__ == "__main__":

@@ -63,12 +63,16 @@ def soak_report(cols: dict[str, np.ndarray], period: float) -> dict:
                for m in range(minutes)]
     first_settled, last = per_min[1], per_min[-1]
     ranges = {k: [float(np.nanmin(cols[k])), float(np.nanmax(cols[k]))] for k in ESTIMATES}
+    after = t >= 60.0
+    settled = {k: [float(np.nanmin(cols[k][after])), float(np.nanmax(cols[k][after]))]
+               for k in ESTIMATES}
     crd = current_rms_diff(cols["i"])
     return {
         "duration_s": float(t[-1]), "rms_error_per_minute": per_min,
         "rms_first_settled_minute": first_settled, "rms_last_minute": last,
         "last_over_first_settled": last / first_settled,
         "estimate_ranges": ranges,
+        "estimate_ranges_after_minute_1": settled,
         "all_finite": bool(all(np.isfinite(cols[k]).all() for k in ESTIMATES)),
         "current_rms_diff": crd,
         "current_rms_diff_ratio": crd["last_10pct"] / crd["first_10pct"],

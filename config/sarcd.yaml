@@ -42,11 +42,16 @@ sarc:
     Psi: [0.0, 0.0, 0.0, 0.0]  # A, A, A s/rad, A s^2/rad^2 (rho^ = X Psi^)
   safeguards:
     tanh_gain_max: 60.0     # s/rad, cap on a + b t (null = none)
+    robust_slope_max: 50.0  # A s/rad, cap on rho^ K_T (a + b t), the robust term's slope (null = none)
+    phi_sigma: 0.003        # 1/s, leakage of J^, (B+k)^, tau_st^ towards initial (0 = off)
     psi_sigma: 0.0          # rad/s, sigma-modification leakage
     psi_max: 5.0            # per weight (null = none)
     psi_deadzone: 0.04      # rad/s, |r| below which Psi is not driven
     tau_st_min: 0.0         # A (null = none)
     J_min: 0.05             # A s^2/rad (null = none)
+    J_max: 10.0             # A s^2/rad (null = none)
+    Bk_max: 100.0           # A s/rad, bound on (B+k)^ (null = none)
+    J_regressor: desired    # desired (qd'') | v_dot (the paper's v')
     stuck_velocity: 0.005   # rad/s
     stuck_release: 0.01     # rad/s
     freeze_on_saturation: true  # stop adapting while the current is clamped

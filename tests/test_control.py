@@ -79,7 +79,8 @@ def test_tau_st_bounded_below_and_paper_preset_is_not() -> None:
 
 
 def test_tanh_gain_capped_and_counted_from_enable() -> None:
-    p = replace(SarcParams(), initial=replace(SarcParams().initial, Psi=(1.0, 0, 0, 0)))
+    p = replace(SarcParams(), initial=replace(SarcParams().initial, Psi=(1.0, 0, 0, 0)),
+                safeguards=replace(Safeguards(), robust_slope_max=None))
     c = SarcController(p)
     r = 1e-4
     s = c.step(c.initial(), 1000.0, 0.0, r, Reference(0.0, 0.0, 0.0)).state
@@ -88,6 +89,59 @@ def test_tanh_gain_capped_and_counted_from_enable() -> None:
     # J^ v' (v' = -lambda e'), -K_D r, and the robust term with the capped slope 60.
     expect = 1.0 * (-4.0 * r) - 2.5 * r - 1.0 * 2.5 * math.tanh(60.0 * r)
     assert late.current == pytest.approx(expect, rel=1e-6)
+
+
+def test_robust_slope_capped() -> None:
+    # rho^ 1, K_T 2.5, a 10: slope 25 at enable, under the cap; at 10 s a + b t = 60 gives
+    # 150, so the cap (50) sets the tanh gain to 50 / 2.5 = 20.
+    p = replace(SarcParams(), initial=replace(SarcParams().initial, Psi=(1.0, 0, 0, 0)))
+    c = SarcController(p)
+    r = 1e-4
+    s = c.step(c.initial(), 0.0, 0.0, r, REF0)
+    assert s.current == pytest.approx(-4.0 * r - 2.5 * r - 2.5 * math.tanh(10.0 * r), rel=1e-6)
+    late = c.step(s.state, 10.0, 0.0, r, REF0)
+    assert late.current == pytest.approx(-4.0 * r - 2.5 * r - 2.5 * math.tanh(20.0 * r),
+                                         rel=1e-6)
+
+
+@pytest.mark.parametrize("regressor, climbs", [("desired", False), ("v_dot", True)])
+def test_velocity_noise_does_not_ratchet_inertia_with_the_desired_regressor(
+        regressor: str, climbs: bool) -> None:
+    # Zero-mean noise on q' at rest: r = n, v' = -lambda n, so -v' r = lambda n^2 > 0 always.
+    g = replace(Safeguards(), J_regressor=regressor, phi_sigma=0.0, psi_deadzone=1.0)
+    c = SarcController(replace(SarcParams(), safeguards=g))
+    s = c.initial()
+    for k in range(1000):
+        n = 0.02 if k % 2 else -0.02
+        s = c.step(s, k * 0.001, 0.0, n, REF0).state
+    # Expected climb with v': Omega1 lambda n^2 T = 20 * 4 * 4e-4 * 1 s = 0.032.
+    j_hat = s.J
+    if climbs:
+        assert j_hat - 1.0 == pytest.approx(0.032, rel=0.01)
+    else:
+        assert j_hat == pytest.approx(1.0, abs=1e-12)
+
+
+def test_inertia_and_damping_projected_onto_their_bounds() -> None:
+    g = replace(Safeguards(), J_max=1.2, Bk_max=26.0, phi_sigma=0.0)
+    c = SarcController(replace(SarcParams(), safeguards=g))
+    s = c.initial()
+    for k in range(500):  # q' below v with v, v' > 0: r < 0 drives J^ and (B+k)^ up
+        s = c.step(s, k * 0.001, 0.0, 0.0, Reference(0.0, 0.5, 2.0)).state
+    assert s.J == 1.2 and s.Bk == 26.0
+
+
+def test_phi_leakage_returns_estimates_to_their_initial_values() -> None:
+    c = SarcController(replace(SarcParams(), safeguards=replace(Safeguards(), phi_sigma=0.01)))
+    s = c.initial()._replace(t_enable=0.0, J=3.0, Bk=30.0, tau_st=2.0)
+    for k in range(1, 1001):  # r = 0 exactly, moving: only the leakage acts
+        s = c.step(s, k * 0.01, 0.0, 1.0, Reference(0.0, 1.0, 0.0)).state
+    # 10 s at sigma 0.01: the offsets decay by exp(-0.1) = 0.905.
+    decay = math.exp(-0.1)
+    j_hat = s.J
+    assert j_hat - 1.0 == pytest.approx(2.0 * decay, rel=1e-3)
+    assert s.Bk - 25.0 == pytest.approx(5.0 * decay, rel=1e-3)
+    assert s.tau_st - 1.0 == pytest.approx(1.0 * decay, rel=1e-3)
 
 
 def test_psi_deadzone_stops_noise_ratchet() -> None:

@@ -117,7 +117,8 @@ def test_law_outputs_stay_finite_and_bounded(law: str, steps: list) -> None:
         est = ctrl.estimates(out.state)
         assert all(math.isfinite(v) for v in est.values())
         if law == "sarc":
-            assert est["J"] >= g.J_min and est["tau_st"] >= g.tau_st_min
+            assert g.J_min <= est["J"] <= g.J_max and est["tau_st"] >= g.tau_st_min
+            assert est["B_plus_kvis"] <= g.Bk_max
             assert all(0.0 <= est[f"psi{i}"] <= g.psi_max for i in range(1, 5))
         state = out.state
 

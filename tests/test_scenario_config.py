@@ -38,6 +38,8 @@ def test_shipped_paper_scenario_matches_table_one() -> None:
     ("trajectory: {kind: spiral}", "trajectory.kind", "must be one of"),
     ("plant: {motor: {friction: {tau_e: 1.9}}}", "plant.motor.friction", "tau_e"),
     ("sarc: {safeguards: {freeze_on_saturation: 1}}", "freeze_on_saturation", "true or false"),
+    ("sarc: {safeguards: {J_min: 3.0, J_max: 2.0}}", "sarc.safeguards", "J_max must be"),
+    ("sarc: {safeguards: {J_regressor: measured}}", "J_regressor", "must be one of"),
     ("duration: .nan", "duration", "finite"),
 ])
 def test_bad_values_are_named(tmp_path: Path, text: str, key: str, reason: str) -> None:

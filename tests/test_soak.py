@@ -24,18 +24,24 @@ def test_paper_scenario_does_not_drift(reports: dict[str, dict]) -> None:
     assert r["last_over_first_settled"] <= 1.5 and r["rms_last_minute"] < 5e-4
     assert r["current_rms_diff_last_over_first_settled"] <= 1.5
     lo, hi = r["estimate_ranges"]["J_hat"]
-    assert lo >= 0.9 and hi < 2.5
+    assert lo >= 0.5 and hi < 2.5
+    lo, hi = r["estimate_ranges_after_minute_1"]["J_hat"]
+    assert lo >= 1.9 and hi <= 2.1  # true J 2.0
 
 
 def test_slow_trajectory_with_hysteresis_stays_bounded_and_tracks(
         reports: dict[str, dict]) -> None:
-    # What holds. What does not (J^ drifts without persistent excitation, and the current's
-    # roughness with it) is measured by bench/soak.py and stated in the README.
+    # This motion hardly excites J^: with the paper's v' regressor, velocity noise drove J^
+    # from 1.0 to 2.5 in two minutes (and to 161 in the hour), the current's roughness with it.
     for name in ("slow_hysteresis", "slow_hysteresis_sigma"):
         r = reports[name]
         assert r["all_finite"]
         assert r["last_over_first_settled"] <= 1.5 and r["rms_last_minute"] < 2e-3
+        assert r["current_rms_diff_last_over_first_settled"] <= 1.5
         assert all(0.0 <= v <= 5.0 for v in r["estimate_ranges"]["psi2"])
+        settled = r["estimate_ranges_after_minute_1"]
+        assert settled["J_hat"][1] - settled["J_hat"][0] < 0.1
+        assert settled["B_plus_kvis_hat"][1] - settled["B_plus_kvis_hat"][0] < 2.0
     # Psi^ leakage keeps the robust term small where the dead-zone alone lets it grow.
     assert reports["slow_hysteresis_sigma"]["estimate_ranges"]["rho_hat"][1] < \
         0.25 * reports["slow_hysteresis"]["estimate_ranges"]["rho_hat"][1]

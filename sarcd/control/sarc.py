@@ -13,7 +13,10 @@ decrease (derivation in shared/notes/paper-notes.md). The printed breakaway term
 so the one used here pushes along the reference velocity while stuck, where r = -v.
 
 The safeguards a sampled loop needs are options (``Safeguards``); the ``paper`` preset turns
-them off. Adaptation is integrated with forward Euler over the time since the previous step.
+them off. One changes a regressor: J^ adapts on qd'' rather than v' = qd'' - lambda e' by
+default, because -v' r holds +lambda e'^2, which turns zero-mean velocity noise into a steady
+climb of J^ wherever the motion does not excite it (the slow soak: J^ to 161 in an hour).
+Adaptation is integrated with forward Euler over the time since the previous step.
 """
 
 from __future__ import annotations
@@ -46,6 +49,16 @@ class Safeguards:
         60.0, unit="s/rad", gt=0.0,
         doc="cap on a + b t (reached at 10 s with a=10, b=5); null = unbounded (paper). "
             "Time counts from enable")
+    robust_slope_max: float | None = option(
+        50.0, unit="A s/rad", gt=0.0,
+        doc="cap on the robust term's slope at r = 0, rho^ K_T (a + b t): beyond the velocity "
+            "estimate's bandwidth that slope turns noise on r into a limit cycle that drives "
+            "Psi^ up; null = uncapped (paper)")
+    phi_sigma: float = option(
+        0.003, unit="1/s", ge=0.0,
+        doc="leakage of J^, (B+k)^, tau_st^ towards their initial values: "
+            "Phi' = -Omega1 Y r - phi_sigma (Phi^ - Phi^(0)). Where the motion does not excite "
+            "them (a slow reference) Phi^ otherwise wanders without limit; 0 = off (paper)")
     psi_sigma: float = option(
         0.0, unit="rad/s", ge=0.0,
         doc="sigma-modification leakage: Psi' = Omega2 (X |r| - sigma Psi); 0 = off (paper)")
@@ -61,6 +74,17 @@ class Safeguards:
         doc="lower bound on tau_st^ (a breakaway level is never negative); null = paper")
     J_min: float | None = option(0.05, unit="A s^2/rad", gt=0.0,
                                  doc="lower bound on J^ (a positive inertia); null = paper")
+    J_max: float | None = option(
+        10.0, unit="A s^2/rad", gt=0.0,
+        doc="upper bound on J^ (projection onto the inertia the machine can have); null = paper")
+    Bk_max: float | None = option(
+        100.0, unit="A s/rad", gt=0.0,
+        doc="upper bound on (B+k)^ (projection); null = paper")
+    J_regressor: str = option(
+        "desired", choices=("desired", "v_dot"),
+        doc="what J^ adapts on: desired = the reference acceleration qd'' (noise-free); "
+            "v_dot = the paper's v' = qd'' - lambda e', whose product with r holds "
+            "lambda e'^2 and so turns velocity noise into a steady climb of J^")
     stuck_velocity: float = option(
         0.005, unit="rad/s", ge=0.0,
         doc="|q'| below this counts as stuck (q' = 0 cannot be tested on a sampled encoder)")
@@ -72,10 +96,14 @@ class Safeguards:
     def __post_init__(self) -> None:
         if self.stuck_release < self.stuck_velocity:
             raise ValueError("stuck_release must be at least stuck_velocity")
+        if self.J_min is not None and self.J_max is not None and self.J_max < self.J_min:
+            raise ValueError("J_max must be at least J_min")
 
 
-PAPER_SAFEGUARDS = Safeguards(tanh_gain_max=None, psi_sigma=0.0, psi_max=None, psi_deadzone=0.0,
-                              tau_st_min=None, J_min=None, freeze_on_saturation=False)
+PAPER_SAFEGUARDS = Safeguards(tanh_gain_max=None, robust_slope_max=None, phi_sigma=0.0,
+                              psi_sigma=0.0, psi_max=None, psi_deadzone=0.0,
+                              tau_st_min=None, J_min=None, J_max=None, Bk_max=None,
+                              J_regressor="v_dot", freeze_on_saturation=False)
 
 
 @dataclass(frozen=True)
@@ -147,6 +175,9 @@ class SarcController:
         gain = p.a + p.b * (t - t_enable)
         if g.tanh_gain_max is not None and gain > g.tanh_gain_max:
             gain = g.tanh_gain_max
+        slope_max = g.robust_slope_max
+        if slope_max is not None and rho * p.K_T * gain > slope_max:
+            gain = slope_max / (rho * p.K_T)
         J, Bk, tau_st = state.J, state.Bk, state.tau_st
         raw = (J * vd + Bk * v + tau_st * s - p.tau_e_hat * (1.0 - E) * s
                - p.K_D * r - rho * p.K_T * math.tanh(gain * r))
@@ -158,13 +189,16 @@ class SarcController:
 
         if dt > 0.0 and not (saturated and g.freeze_on_saturation):
             o1, o2 = p.Omega1, p.Omega2
-            J -= dt * o1[0] * vd * r
-            Bk -= dt * o1[1] * v * r
+            ini = p.initial
+            leak = g.phi_sigma
+            J -= dt * (o1[0] * (ref.a if g.J_regressor == "desired" else vd) * r
+                       + leak * (J - ini.J))
+            Bk -= dt * (o1[1] * v * r + leak * (Bk - ini.B_plus_kvis))
             ar = abs(r)
             if stuck:
-                tau_st += dt * p.k_tau * ar
+                tau_st += dt * (p.k_tau * ar - leak * (tau_st - ini.tau_st))
             else:
-                tau_st -= dt * o1[2] * s * r
+                tau_st -= dt * (o1[2] * s * r + leak * (tau_st - ini.tau_st))
             drive = ar if ar > g.psi_deadzone else 0.0
             sig = g.psi_sigma
             psi1 += dt * o2[0] * (drive - sig * psi1)
@@ -179,5 +213,9 @@ class SarcController:
                 tau_st = g.tau_st_min
             if g.J_min is not None and g.J_min > J:
                 J = g.J_min
+            if g.J_max is not None:
+                J = min(J, g.J_max)
+            if g.Bk_max is not None:
+                Bk = min(Bk, g.Bk_max)
         new = SarcState(t_enable, t, J, Bk, tau_st, (psi1, psi2, psi3, psi4), stuck)
         return Output(i, new, e, r, rho, saturated, stuck)

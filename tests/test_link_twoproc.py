@@ -12,7 +12,8 @@ emulator-guest.yaml (plant at 1 kHz, which the guest can integrate in real time;
 command watchdog). sarc-sim with that set-up gives 9e-4 rad RMS over the last second of 5 s;
 the guest's 2 ms latency, a tenth of the period, adds a delay the simulator does not have: the
 bound is 4e-3 below 200 Hz (measured in the guest: 1.5e-3), 2e-3 at the host's 500 Hz
-(sarc-sim: 2.4e-4).
+(sarc-sim: 2.4e-4). On the host, sarcd allows 25 missed feedbacks (tests/fixtures/sarcd-netns.yaml)
+for the same reason as the in-process harness: this VM stalls processes for tens of ms.
 """
 
 from __future__ import annotations
@@ -43,9 +44,12 @@ BUSES = [
 ]
 
 
+NETNS_CONFIG = ["--sarcd-config", str(ROOT / "tests" / "fixtures" / "sarcd-netns.yaml")]
+
+
 def scenario(name: str, bus: str, tmp_path: Path) -> dict:
     rate = VCAN_RATE if bus == "vcan" else 500.0
-    extra = VCAN_CONFIGS if bus == "vcan" else []
+    extra = VCAN_CONFIGS if bus == "vcan" else NETNS_CONFIG
     proc = subprocess.run([sys.executable, "-m", "tests.twoproc", name, "--bus", bus, "--out",
                            str(tmp_path), "--rate", str(rate), *extra], capture_output=True,
                           text=True,

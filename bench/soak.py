@@ -53,19 +53,24 @@ def scenarios(duration: float) -> dict[str, sim.Scenario]:
     return {"paper": paper, "slow_hysteresis": slow, "slow_hysteresis_sigma": slow_sigma}
 
 
+def rms_per_minute(t: np.ndarray, x: np.ndarray) -> list[float]:
+    """RMS of x over each whole minute of t."""
+    return [float(np.sqrt(np.mean(x[(t >= 60 * m) & (t < 60 * (m + 1))] ** 2)))
+            for m in range(int(t[-1] // 60))]
+
+
+def estimate_ranges(cols: dict[str, np.ndarray], where: np.ndarray) -> dict[str, list[float]]:
+    return {k: [float(np.nanmin(cols[k][where])), float(np.nanmax(cols[k][where]))]
+            for k in ESTIMATES}
+
+
 def soak_report(cols: dict[str, np.ndarray], period: float) -> dict:
     t, e = cols["t"], cols["q"] - cols["qd"]
-    minutes = int(t[-1] // 60)
-    per_min = [float(np.sqrt(np.mean(e[(t >= 60 * m) & (t < 60 * (m + 1))] ** 2)))
-               for m in range(minutes)]
-    di = np.diff(cols["i"])
-    crd_min = [float(np.sqrt(np.mean(di[(t[1:] >= 60 * m) & (t[1:] < 60 * (m + 1))] ** 2)))
-               for m in range(minutes)]
+    per_min = rms_per_minute(t, e)
+    crd_min = rms_per_minute(t[1:], np.diff(cols["i"]))
     first_settled, last = per_min[1], per_min[-1]
-    ranges = {k: [float(np.nanmin(cols[k])), float(np.nanmax(cols[k]))] for k in ESTIMATES}
-    after = t >= 60.0
-    settled = {k: [float(np.nanmin(cols[k][after])), float(np.nanmax(cols[k][after]))]
-               for k in ESTIMATES}
+    ranges = estimate_ranges(cols, np.ones_like(t, dtype=bool))
+    settled = estimate_ranges(cols, t >= 60.0)
     crd = current_rms_diff(cols["i"])
     return {
         "duration_s": float(t[-1]), "rms_error_per_minute": per_min,

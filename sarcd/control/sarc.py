@@ -138,6 +138,7 @@ class SarcState(NamedTuple):
 class SarcController:
     def __init__(self, params: SarcParams) -> None:
         self.p = params
+        self._J_on_desired = params.safeguards.J_regressor == "desired"
 
     def initial(self) -> SarcState:
         ini = self.p.initial
@@ -191,14 +192,12 @@ class SarcController:
             o1, o2 = p.Omega1, p.Omega2
             ini = p.initial
             leak = g.phi_sigma
-            J -= dt * (o1[0] * (ref.a if g.J_regressor == "desired" else vd) * r
+            J -= dt * (o1[0] * (ref.a if self._J_on_desired else vd) * r
                        + leak * (J - ini.J))
             Bk -= dt * (o1[1] * v * r + leak * (Bk - ini.B_plus_kvis))
             ar = abs(r)
-            if stuck:
-                tau_st += dt * (p.k_tau * ar - leak * (tau_st - ini.tau_st))
-            else:
-                tau_st -= dt * (o1[2] * s * r + leak * (tau_st - ini.tau_st))
+            tau_drive = p.k_tau * ar if stuck else -o1[2] * s * r
+            tau_st += dt * (tau_drive - leak * (tau_st - ini.tau_st))
             drive = ar if ar > g.psi_deadzone else 0.0
             sig = g.psi_sigma
             psi1 += dt * o2[0] * (drive - sig * psi1)
@@ -209,10 +208,10 @@ class SarcController:
                 top = g.psi_max
                 psi1, psi2, psi3, psi4 = (min(psi1, top), min(psi2, top), min(psi3, top),
                                           min(psi4, top))
-            if g.tau_st_min is not None and tau_st < g.tau_st_min:
-                tau_st = g.tau_st_min
-            if g.J_min is not None and g.J_min > J:
-                J = g.J_min
+            if g.tau_st_min is not None:
+                tau_st = max(tau_st, g.tau_st_min)
+            if g.J_min is not None:
+                J = max(J, g.J_min)
             if g.J_max is not None:
                 J = min(J, g.J_max)
             if g.Bk_max is not None:

@@ -1,0 +1,1 @@
+"""Drive links: one module per drive profile, each behind the interface in ``base``."""

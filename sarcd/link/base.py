@@ -1,0 +1,82 @@
+"""The drive-link seam: what the daemon needs of a drive, in meaning rather than frames.
+
+A link serves every node of one profile on one bus. The daemon's cycle is
+``start_cycle`` -> ``collect`` -> (law step per axis) -> ``command`` per node; ``arm`` before the
+first cycle and ``disarm`` after the last, whatever ended the run. Freshness is judged from what
+arrived for this cycle, never from a counter echo: CANopen PDOs and ODrive estimates carry none.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One node's feedback for one cycle, converted to the law's units."""
+
+    q: float  # rad
+    qdot: float  # rad/s, the drive's own velocity estimate
+    t_rx: float  # monotonic time the frame carrying it was received
+    enabled: bool  # the drive's output stage is on
+    fault: tuple[str, str] | None = None  # (fault kind, detail) the drive reports with it
+
+
+@dataclass(frozen=True)
+class FrameSpec:
+    """A frame the link puts on the bus, for the bus-load check and the receive filters."""
+
+    can_id: int
+    dlc: int
+    per_cycle: float = 0.0  # frames per control cycle
+    rate_hz: float = 0.0  # frames per second that do not follow the cycle (heartbeats)
+    rx: bool = True  # the daemon receives it (so it belongs in the kernel filters)
+
+
+class LinkError(RuntimeError):
+    """A fault the link sees outside a sample: another master on a node, the bus gone, a
+    refusal during bring-up. ``node`` is None when the whole bus is concerned."""
+
+    def __init__(self, node: int | None, kind: str, detail: str) -> None:
+        self.node, self.kind, self.detail = node, kind, detail
+        where = "bus" if node is None else f"node {node}"
+        super().__init__(f"{kind} on {where}: {detail}")
+
+
+class Link(ABC):
+    """Every node of one profile on one bus."""
+
+    def __init__(self, nodes: Sequence[int]) -> None:
+        self.nodes = tuple(nodes)
+        self.bad_frames: Counter[str] = Counter()  # ignored frames, by kind
+        self.send_errors = 0
+
+    @abstractmethod
+    def frames(self) -> list[FrameSpec]:
+        """Everything this link and its drives put on the bus, per cycle or per second."""
+
+    @abstractmethod
+    def arm(self, timeout: float) -> None:
+        """Bring every node up to the point where commands move the motor; raises LinkError
+        naming the node and what refused."""
+
+    @abstractmethod
+    def start_cycle(self, k: int) -> None:
+        """Whatever starts cycle k on the bus (a Sync, a SYNC, RTR requests, or nothing)."""
+
+    @abstractmethod
+    def collect(self, deadline: float) -> dict[int, Sample]:
+        """This cycle's fresh samples, by node, waiting until every node has one or the
+        (monotonic) deadline passes; a node missing from the result missed this cycle.
+        Unusable frames are counted in ``bad_frames``; raises LinkError."""
+
+    @abstractmethod
+    def command(self, node: int, current: float, enable: bool) -> None:
+        """The node's set-point for this cycle (the law's current, A; the link converts)."""
+
+    @abstractmethod
+    def disarm(self) -> None:
+        """Zero first, then disable every node. Never raises: it runs on every fault path."""

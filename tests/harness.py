@@ -9,6 +9,7 @@ from contextlib import contextmanager
 from dataclasses import replace
 
 import can
+import numpy as np
 
 from drive_emulator.config import EmulatorConfig
 from drive_emulator.node import DriveNode
@@ -70,3 +71,21 @@ def daemon(channel: str, cfg: DaemonConfig | None = None) -> Iterator[Daemon]:
         yield Daemon(bus, cfg or daemon_config())
     finally:
         bus.shutdown()
+
+
+def settled_rms(cols: dict[str, np.ndarray], period: float, since: float,
+                settle: float = 0.1) -> tuple[float, float]:
+    """RMS of e over the rows from ``since`` on that lie ``settle`` s or more after any gap in
+    the record (a skipped slot or a missed cycle leaves no row), and the share of the window
+    those rows cover. A threaded run on a busy machine stalls now and then; this judges the
+    law on what the loop actually executed."""
+    t, e = cols["t"], cols["e"]
+    gap_end = np.full(len(t), -np.inf)
+    gaps = np.flatnonzero(np.diff(t) > 1.5 * period) + 1
+    for g in gaps:
+        gap_end[g:] = t[g]
+    keep = (t >= since) & (t - gap_end >= settle)
+    window = int(round((t[-1] - since) / period)) + 1 if len(t) else 0
+    if not keep.any():
+        return float("nan"), 0.0
+    return float(np.sqrt(np.mean(e[keep] ** 2))), float(keep.sum()) / max(window, 1)

@@ -148,4 +148,5 @@ def run(cfg: DaemonConfig, emulator: EmulatorConfig | None = None, duration: flo
     d = Daemon(bus, cfg, clock=bus.clock, sleep=bus.sleep)
     rc = d.run(duration=duration)
     bus.advance_to(bus.t + 10 * bus.latency)  # the last frames land
+    bus.shutdown()  # nothing to release; its log stays readable
     return d, bus, rc

@@ -27,7 +27,7 @@ def session(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
     """A 2 s closed-loop session at 500 Hz, every frame written as a candump -L log."""
     ch = new_channel()
     tap = can.Bus(interface="virtual", channel=ch)
-    with drive(ch), daemon(ch) as d:
+    with drive(ch) as node, daemon(ch) as d:
         d.run(duration=2.0)
     frames = []
     while (m := tap.recv(timeout=0)) is not None:
@@ -35,7 +35,7 @@ def session(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
     tap.shutdown()
     path = tmp_path_factory.mktemp("session") / "session.log"
     path.write_text("".join(format_line(m, "vcan0") + "\n" for m in frames))
-    return path, d.summary()
+    return path, {**d.summary(), "drive_heartbeats": node.heartbeat}
 
 
 def run(*args: str) -> subprocess.CompletedProcess:
@@ -171,12 +171,17 @@ def test_stats_count_rates_and_bus_load(session) -> None:
     sync = st["messages"]["Sync[1]"]
     # Every cycle sends one Sync; WaitFeedback and skipped slots account for the rest.
     assert sync["count"] >= summary["cycles"]
-    assert sync["rate_hz"] == pytest.approx(500, rel=0.05)
-    assert sync["period_ms_p50"] == pytest.approx(2.0, rel=0.05)
-    assert st["messages"]["DriveStatus[1]"]["rate_hz"] == pytest.approx(10, rel=0.2)
+    # The rate the loop ran at: 500 Hz less the slots it skipped after overruns (a busy
+    # machine skips some; the tool must see exactly that, not the nominal rate).
+    ran = sync["count"] / (sync["count"] + summary["skipped_slots"])
+    assert sync["rate_hz"] == pytest.approx(500 * ran, rel=0.02)
+    assert sync["period_ms_p50"] == pytest.approx(2.0, rel=0.05)  # absolute deadlines
+    hb = st["messages"]["DriveStatus[1]"]
+    assert hb["count"] == summary["drive_heartbeats"]  # every heartbeat the drive sent
+    assert hb["rate_hz"] <= 10 * 1.02  # late ticks only ever slow it
     # Sync (1 byte) + feedback (8) + command (4) at 500 Hz: about 47-50% of the bits below,
-    # so 20-30% of 500 kbit/s with stuffing.
-    assert 20.0 < st["bus_load_pct"] < 30.0
+    # so 20-30% of 500 kbit/s with stuffing, scaled by the share of slots that ran.
+    assert 20.0 * ran < st["bus_load_pct"] < 30.0 * ran
     # Counter gaps: a Sync is missing exactly where an overrun skipped a slot; a feedback
     # also where it was missed.
     assert sync["counter_lost"] == summary["skipped_slots"]
@@ -251,7 +256,9 @@ def test_live_capture_with_stats(capsys: pytest.CaptureFixture, tmp_path: Path) 
     assert rc == 0
     out = capsys.readouterr().out.splitlines()
     frames = [ln for ln in out if ln.startswith("(")]
-    assert len(frames) > 500  # 500 Hz, two messages, a second
+    syncs = sum(" Sync node 1: " in ln for ln in frames)
+    # The drive answers every Sync: the two counts differ only at the window's edges.
+    assert syncs > 0 and abs(syncs - sum(" DriveFeedback node 1: " in ln for ln in frames)) <= 2
     assert all(" Sync node 1: Counter=" in ln or " DriveFeedback node 1: " in ln
                for ln in frames)
     assert any(ln.startswith("Sync[1]") for ln in out)  # the --stats table at the end

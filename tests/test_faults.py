@@ -195,6 +195,7 @@ def test_enobufs_is_counted_and_survived() -> None:
     bus = FlakyBus(every=97)
     d = Daemon(bus, daemon_config(RATE), clock=bus.clock, sleep=bus.sleep)
     rc = d.run(duration=2.0)
+    bus.shutdown()
     s = d.summary()
     assert rc == 0 and s["faults"] == {}
     assert s["send_errors"] == bus.sends // 97 >= 10
@@ -205,6 +206,7 @@ def test_interface_gone_mid_run_is_a_bus_fault() -> None:
     d = Daemon(bus, daemon_config(RATE), clock=bus.clock, sleep=bus.sleep)
     rc = d.run(duration=5.0)
     bus.advance_to(bus.t + 0.01)
+    bus.shutdown()
     s = d.summary()
     assert rc == 1 and s["faults"] == {"BusError": 1}
     cmds = commands(bus.frames("sarcd"))

@@ -13,10 +13,11 @@ from hypothesis import HealthCheck, example, given, settings
 
 from sarcd import config
 from sarcd.control.base import Reference
-from sarcd.daemon import DaemonConfig
+from sarcd.daemon import Daemon, DaemonConfig
 from sarcd.protocol import FrameError, Protocol
 from sarcd.schema import ConfigError
-from tests.harness import Spy, daemon, daemon_config, drive, new_channel
+from tests import simrig
+from tests.harness import daemon_config
 
 PROTO = Protocol()
 FAST = settings(max_examples=300, deadline=None,
@@ -124,22 +125,25 @@ def test_law_outputs_stay_finite_and_bounded(law: str, steps: list) -> None:
 
 
 def test_non_finite_law_output_trips_a_fault_and_never_reaches_the_bus() -> None:
-    ch = new_channel()
-    spy = Spy(ch)
-    with drive(ch), daemon(ch, daemon_config(250.0)) as d:
-        real = d.ctrl.step
+    bus = simrig.SimBus()
+    d = Daemon(bus, daemon_config(250.0), clock=bus.clock, sleep=bus.sleep)
+    real = d.ctrl.step
 
-        def poisoned(state, t, q, qdot, ref):
-            out = real(state, t, q, qdot, ref)
-            return out._replace(current=math.nan) if t >= 0.8 else out
+    def poisoned(state, t, q, qdot, ref):
+        out = real(state, t, q, qdot, ref)
+        return out._replace(current=math.nan) if t >= 0.8 else out
 
-        d.ctrl = type("Poisoned", (), {"step": staticmethod(poisoned),
-                                       "initial": d.ctrl.initial,
-                                       "estimates": d.ctrl.estimates})()
-        rc = d.run(duration=3.0)
+    d.ctrl = type("Poisoned", (), {"step": staticmethod(poisoned),
+                                   "initial": d.ctrl.initial,
+                                   "estimates": d.ctrl.estimates})()
+    rc = d.run(duration=3.0)
+    bus.shutdown()
     s = d.summary()
-    assert rc == 1 and s["faults"] == {"NonFinite": 1} and 195 <= s["cycles"] <= 205
-    cmds = [v for n, v in spy.frames() if n == "CurrentCommand"]
+    # t = 0, 4 ms, ..., 0.8 s: the 201st cycle is the first poisoned one, and the last.
+    assert rc == 1 and s["faults"] == {"NonFinite": 1} and s["cycles"] == 201
+    cmds = [v for _t, n, v in bus.frames("sarcd") if n == "CurrentCommand"]
     assert all(math.isfinite(c["Current"]) for c in cmds)
-    assert cmds[-1] == {"Current": 0.0, "Counter": cmds[-1]["Counter"], "Enable": 0}
-    spy.bus.shutdown()
+    enabled = [c for c in cmds if c["Enable"] == 1]
+    assert len(enabled) == 200  # the poisoned cycle sent its zero, never its NaN
+    assert cmds[-2:] == [{"Current": 0.0, "Counter": c["Counter"], "Enable": 0}
+                         for c in cmds[-2:]]

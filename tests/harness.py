@@ -85,7 +85,7 @@ def settled_rms(cols: dict[str, np.ndarray], period: float, since: float,
     for g in gaps:
         gap_end[g:] = t[g]
     keep = (t >= since) & (t - gap_end >= settle)
-    window = int(round((t[-1] - since) / period)) + 1 if len(t) else 0
+    window = int(np.rint((t[-1] - since) / period)) + 1 if len(t) else 0
     if not keep.any():
         return float("nan"), 0.0
     return float(np.sqrt(np.mean(e[keep] ** 2))), float(keep.sum()) / max(window, 1)

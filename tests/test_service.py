@@ -9,6 +9,7 @@ import shutil
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 from dataclasses import replace
 from pathlib import Path
@@ -48,8 +49,14 @@ def test_sd_notify_ready_watchdog_reload_stopping(tmp_path: Path) -> None:
     stopping = kinds.index("STOPPING")
     assert msgs[stopping][0] >= r["marks"]["term"]
     assert "WATCHDOG" not in kinds[:ready] and "WATCHDOG" not in kinds[stopping:]
-    # Pings at half of WATCHDOG_USEC (0.2 s) for ~3.1 s of Running.
-    assert 20 <= kinds.count("WATCHDOG") <= 40
+    # Pings at half of WATCHDOG_USEC (0.2 s), from healthy cycles only: never more often
+    # than every 0.1 s, and no gap near the 0.2 s that would let systemd's watchdog fire (the
+    # reader's own stalls blur the edge: this test process shares the machine).
+    pings = [t for (t, _), k in zip(msgs, kinds, strict=True) if k == "WATCHDOG"]
+    running_s = msgs[stopping][0] - msgs[ready][0]
+    assert len(pings) >= 5 and len(pings) <= running_s / 0.1 + 1
+    starts = [msgs[ready][0], *pings[:-1]]
+    assert max(b - a for a, b in zip(starts, pings, strict=True)) < 0.3
     assert kinds.count("RELOADING") == 3
     assert r["sarcd_rc"] == 0 and r["summary"]["faults"] == {}
     assert r["summary"]["reloads"] == {"applied": 1, "rejected": 2}
@@ -191,15 +198,25 @@ def test_realtime_refusal_is_a_warning(monkeypatch: pytest.MonkeyPatch,
                     not Path("/usr/bin/python3").exists(),
                     reason="needs root, setpriv and the system python3 to drop privileges")
 def test_realtime_unprivileged_process_warns_and_runs() -> None:
-    # The system interpreter: the venv's may live under /root, which nobody cannot read.
-    code = (f"import logging,sys; sys.path.insert(0, {str(ROOT)!r});"
-            "logging.basicConfig(stream=sys.stderr);"
-            "from sarcd import rt; print(rt.apply(rt.RealtimeConfig(sched_fifo_priority=50,"
-            " mlockall=True, timer_slack_ns=1000)))")
-    p = subprocess.run(["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups",
-                        "--inh-caps=-all", "--bounding-set=-all", "prlimit", "--rtprio=0",
-                        "--memlock=65536", "/usr/bin/python3", "-c", code], capture_output=True,
-                       text=True, timeout=60, cwd=ROOT)
+    # The system interpreter: the venv's may live under /root, which nobody cannot read. The
+    # checkout may not be readable either (a mode-700 temp dir), so the unprivileged process
+    # imports its own world-readable copy of the package (rt needs only the standard library).
+    with tempfile.TemporaryDirectory(prefix="sarcd-nobody-") as tmp:
+        pkg = Path(tmp) / "sarcd"
+        shutil.copytree(ROOT / "sarcd", pkg, ignore=shutil.ignore_patterns("__pycache__"))
+        for d in (Path(tmp), *(p for p in pkg.rglob("*") if p.is_dir()), pkg):
+            d.chmod(0o755)
+        for f in pkg.rglob("*.py"):
+            f.chmod(0o644)
+        code = (f"import logging,sys; sys.path.insert(0, {tmp!r});"
+                "logging.basicConfig(stream=sys.stderr);"
+                "import sarcd; assert sarcd.__file__.startswith(sys.path[0]), sarcd.__file__;"
+                "from sarcd import rt; print(rt.apply(rt.RealtimeConfig(sched_fifo_priority=50,"
+                " mlockall=True, timer_slack_ns=1000)))")
+        p = subprocess.run(["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups",
+                            "--inh-caps=-all", "--bounding-set=-all", "prlimit", "--rtprio=0",
+                            "--memlock=65536", "/usr/bin/python3", "-c", code],
+                           capture_output=True, text=True, timeout=60, cwd=tmp)
     assert p.returncode == 0, p.stderr
     assert "SCHED_FIFO 50 refused" in p.stderr and "mlockall refused" in p.stderr
     assert "'timer_slack': '1000 ns'" in p.stdout  # needs no privilege

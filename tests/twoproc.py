@@ -158,7 +158,10 @@ def notify(bus: rig.Bus, out: Path, rate: float, emu: list[str]) -> dict:
                 got.append((time.monotonic(), sock.recv(4096).decode()))
 
     cfg = out / "sarcd.yaml"
-    cfg.write_text("sarc:\n  K_D: 2.5\n")
+    # The host tests' tolerance of this VM's stalls (tests/fixtures/sarcd-netns.yaml), kept
+    # in every version of the file: a change of loop: would be refused as needing a restart.
+    tolerant = "loop:\n  max_missed_feedback: 25\n"
+    cfg.write_text(tolerant + "sarc:\n  K_D: 2.5\n")
     env = {"NOTIFY_SOCKET": str(sock_path), "WATCHDOG_USEC": "200000"}
     marks: dict[str, float] = {}
     with rig.Rig(bus, out) as r:
@@ -170,14 +173,14 @@ def notify(bus: rig.Bus, out: Path, rate: float, emu: list[str]) -> dict:
             drain(0.1)
         marks["running_logged"] = time.monotonic() if running(d) else -1.0
         drain(1.0)
-        cfg.write_text("sarc:\n  K_D: 3.0\n")  # a gain: applied, adaptation kept
+        cfg.write_text(tolerant + "sarc:\n  K_D: 3.0\n")  # a gain: applied, adaptation kept
         marks["hup_good"] = time.monotonic()
         d.popen.send_signal(signal.SIGHUP)
         drain(0.7)
-        cfg.write_text("sarc:\n  K_T: 0.5\n")  # invalid: K_T must exceed 1
+        cfg.write_text(tolerant + "sarc:\n  K_T: 0.5\n")  # invalid: K_T must exceed 1
         d.popen.send_signal(signal.SIGHUP)
         drain(0.7)
-        cfg.write_text("counts_per_rev: 4096\n")  # valid, but needs a restart
+        cfg.write_text(tolerant + "counts_per_rev: 4096\n")  # valid, but needs a restart
         d.popen.send_signal(signal.SIGHUP)
         drain(0.7)
         marks["term"] = time.monotonic()

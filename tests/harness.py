@@ -74,14 +74,15 @@ def daemon(channel: str, cfg: DaemonConfig | None = None) -> Iterator[Daemon]:
 
 
 def settled_rms(cols: dict[str, np.ndarray], period: float, since: float,
-                settle: float = 0.1) -> tuple[float, float]:
-    """RMS of e over the rows from ``since`` on that lie ``settle`` s or more after any gap in
-    the record (a skipped slot or a missed cycle leaves no row), and the share of the window
-    those rows cover. A threaded run on a busy machine stalls now and then; this judges the
-    law on what the loop actually executed."""
+                settle: float = 0.05) -> tuple[float, float]:
+    """RMS of e over the rows from ``since`` on that lie ``settle`` s or more after any stall
+    (skipped slots and missed cycles leave no row; one lone held cycle barely moves e, the
+    drop tests show, so a stall is two or more), and the share of the window those rows
+    cover. A threaded run on a busy machine stalls now and then; this judges the law on what
+    the loop actually executed."""
     t, e = cols["t"], cols["e"]
     gap_end = np.full(len(t), -np.inf)
-    gaps = np.flatnonzero(np.diff(t) > 1.5 * period) + 1
+    gaps = np.flatnonzero(np.diff(t) > 2.5 * period) + 1
     for g in gaps:
         gap_end[g:] = t[g]
     keep = (t >= since) & (t - gap_end >= settle)

@@ -1,0 +1,32 @@
+"""The daemon's whole cycle on the simulated timeline (tests/simrig.py) against sarc-sim.
+
+Both run the same law on the same plant at 1 kHz; the daemon's path adds the bus codec, the
+counter echo, the encoder counts through DriveFeedback, and 100 us of bus latency. Nothing
+stalls here, so any difference is the daemon's own doing.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from tests import simrig
+from tests.harness import daemon_config
+
+
+@pytest.fixture(scope="module")
+def paper_run() -> dict:
+    d, _bus, rc = simrig.run(daemon_config(1000.0), duration=10.0)
+    s = d.summary()
+    s["rc"] = rc
+    return s
+
+
+def test_daemon_tracks_like_the_simulator(paper_run: dict, sarc_sampled: dict) -> None:
+    s = paper_run
+    assert s["rc"] == 0 and s["faults"] == {} and s["missed_feedback"] == 0
+    assert s["overruns"] == 0 and s["bad_frames"] == {}
+    # Measured: 2.260e-4 against sarc-sim's 2.265e-4 rad over [5, 10] s.
+    assert s["rms_error_half"] == pytest.approx(sarc_sampled["rms_error_half"], rel=0.05)
+    for k in ("J", "B_plus_kvis", "tau_st"):
+        assert s["final_estimates"][k] == pytest.approx(sarc_sampled["final_estimates"][k],
+                                                        rel=0.03)

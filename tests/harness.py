@@ -11,7 +11,7 @@ from dataclasses import replace
 import can
 import numpy as np
 
-from drive_emulator.config import EmulatorConfig
+from drive_emulator.config import DriveParams, EmulatorConfig
 from drive_emulator.node import DriveNode
 from sarcd.daemon import Daemon, DaemonConfig
 from sarcd.protocol import Protocol
@@ -41,10 +41,17 @@ class Spy:
         return out
 
 
+# The threaded rig rides through stalls of this long on either side: the two threads share a
+# GIL and a busy machine (a CPU-bound process beside the suite stalled them over 50 ms). Exact
+# behaviour at the limits is tested on the simulated timeline (tests/simrig.py).
+STALL_S = 0.25
+TOLERANT_DRIVE = EmulatorConfig(drive=DriveParams(watchdog_ms=STALL_S * 1e3))
+
+
 @contextmanager
 def drive(channel: str, cfg: EmulatorConfig | None = None) -> Iterator[DriveNode]:
     bus = can.Bus(interface="virtual", channel=channel)
-    node = DriveNode(bus, cfg or EmulatorConfig())
+    node = DriveNode(bus, cfg or TOLERANT_DRIVE)
     stop = threading.Event()
     th = threading.Thread(target=node.run, args=(stop.is_set,), daemon=True)
     th.start()
@@ -57,10 +64,10 @@ def drive(channel: str, cfg: EmulatorConfig | None = None) -> Iterator[DriveNode
 
 
 def daemon_config(rate_hz: float = 500.0, **loop: float) -> DaemonConfig:
-    """The tests' sarcd: 25 missed cycles before FeedbackLost (50 ms at 500 Hz), because this
-    VM stalls a thread for tens of ms now and then; tests of the trip itself set it."""
+    """The tests' sarcd: STALL_S of missed cycles before FeedbackLost (125 at 500 Hz); tests of
+    the trip itself set their own."""
     cfg = DaemonConfig()
-    loop = {"max_missed_feedback": 25, **loop}
+    loop = {"max_missed_feedback": round(STALL_S * rate_hz), **loop}
     return replace(cfg, loop=replace(cfg.loop, rate_hz=rate_hz, **loop))
 
 

@@ -15,7 +15,8 @@ from sarcd.candump import LogFormatError, format_line, parse_line, read_log
 from sarcd.cli import dump
 from sarcd.decode import decode
 from sarcd.protocol import Protocol
-from tests.harness import daemon, drive, new_channel
+from tests import simrig
+from tests.harness import daemon, daemon_config, drive, new_channel
 
 ROOT = Path(__file__).resolve().parent.parent
 FIXTURES = ROOT / "tests" / "fixtures"
@@ -24,18 +25,12 @@ PROTO = Protocol()
 
 @pytest.fixture(scope="module")
 def session(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
-    """A 2 s closed-loop session at 500 Hz, every frame written as a candump -L log."""
-    ch = new_channel()
-    tap = can.Bus(interface="virtual", channel=ch)
-    with drive(ch) as node, daemon(ch) as d:
-        d.run(duration=2.0)
-    frames = []
-    while (m := tap.recv(timeout=0)) is not None:
-        frames.append(m)
-    tap.shutdown()
+    """A 2 s closed-loop session at 500 Hz on the simulated timeline (tests/simrig.py), every
+    frame written as a candump -L log: the same log on any machine, however busy."""
+    d, bus, _rc = simrig.run(daemon_config(500.0), duration=2.0)
     path = tmp_path_factory.mktemp("session") / "session.log"
-    path.write_text("".join(format_line(m, "vcan0") + "\n" for m in frames))
-    return path, {**d.summary(), "drive_heartbeats": node.heartbeat}
+    path.write_text("".join(format_line(m, "vcan0") + "\n" for _t, _who, m in bus.log))
+    return path, {**d.summary(), "drive_heartbeats": bus.node.heartbeat}
 
 
 def run(*args: str) -> subprocess.CompletedProcess:

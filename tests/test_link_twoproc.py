@@ -12,8 +12,9 @@ emulator-guest.yaml (plant at 1 kHz, which the guest can integrate in real time;
 command watchdog). sarc-sim with that set-up gives 9e-4 rad RMS over the last second of 5 s;
 the guest's 2 ms latency, a tenth of the period, adds a delay the simulator does not have: the
 bound is 4e-3 below 200 Hz (measured in the guest: 1.5e-3), 2e-3 at the host's 500 Hz
-(sarc-sim: 2.4e-4). On the host, sarcd allows 25 missed feedbacks (tests/fixtures/sarcd-netns.yaml)
-for the same reason as the in-process harness: this VM stalls processes for tens of ms.
+(sarc-sim: 2.4e-4). On the host, sarcd allows 125 missed feedbacks and the drive a 250 ms
+watchdog (tests/fixtures/*-netns.yaml), for the same reason as the in-process harness: this VM
+stalls processes for tens of ms, and longer with a CPU-bound process beside the suite.
 """
 
 from __future__ import annotations
@@ -46,7 +47,8 @@ BUSES = [
 ]
 
 
-NETNS_CONFIG = ["--sarcd-config", str(ROOT / "tests" / "fixtures" / "sarcd-netns.yaml")]
+NETNS_CONFIG = ["--sarcd-config", str(ROOT / "tests" / "fixtures" / "sarcd-netns.yaml"),
+                "--emulator-config", str(ROOT / "tests" / "fixtures" / "emulator-netns.yaml")]
 
 
 def scenario(name: str, bus: str, tmp_path: Path) -> dict:

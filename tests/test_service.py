@@ -34,7 +34,9 @@ def sarcd(*args: str, **kw) -> subprocess.CompletedProcess:
 @pytest.mark.skipif(not rig.can_netns(), reason="needs root and unshare for a private netns")
 def test_sd_notify_ready_watchdog_reload_stopping(tmp_path: Path) -> None:
     p = subprocess.run([sys.executable, "-m", "tests.twoproc", "notify", "--bus", "netns-udp",
-                        "--out", str(tmp_path), "--rate", "500"], capture_output=True, text=True,
+                        "--out", str(tmp_path), "--rate", "500", "--emulator-config",
+                        str(ROOT / "tests" / "fixtures" / "emulator-netns.yaml")],
+                       capture_output=True, text=True,
                        timeout=300, cwd=ROOT)
     assert p.returncode == 0, p.stderr[-3000:]
     r = json.loads(p.stdout.splitlines()[-1])

@@ -160,7 +160,7 @@ def notify(bus: rig.Bus, out: Path, rate: float, emu: list[str]) -> dict:
     cfg = out / "sarcd.yaml"
     # The host tests' tolerance of this VM's stalls (tests/fixtures/sarcd-netns.yaml), kept
     # in every version of the file: a change of loop: would be refused as needing a restart.
-    tolerant = "loop:\n  max_missed_feedback: 25\n"
+    tolerant = "loop:\n  max_missed_feedback: 125\n"
     cfg.write_text(tolerant + "sarc:\n  K_D: 2.5\n")
     env = {"NOTIFY_SOCKET": str(sock_path), "WATCHDOG_USEC": "200000"}
     marks: dict[str, float] = {}

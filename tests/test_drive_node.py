@@ -66,13 +66,14 @@ def test_watchdog_trips_and_latches_until_disable(rig) -> None:
     assert node.state == FAULT and node.output_current() == 0.0
     assert node.faults["CommandTimeout"] == 1
     node.handle(cmd(3.0), 0.06)  # re-enable without disabling: stays latched
-    assert node.state == FAULT
-    node.handle(cmd(0.0, enable=0), 0.07)
-    assert node.state == DISABLED
-    node.handle(cmd(1.0), 0.08)
-    assert node.state == ENABLED
+    node.tick(0.15)  # the next heartbeat reports the latched fault
+    assert node.state == FAULT and node.output_current() == 0.0
     status = [v for n, v in spy.frames() if n == "DriveStatus"]
-    assert any(s["State"] == 2 and s["FaultCode"] == 1 for s in status) or node.heartbeat >= 1
+    assert [(s["State"], s["FaultCode"]) for s in status] == [(1, 0), (2, 1)]
+    node.handle(cmd(0.0, enable=0), 0.16)
+    assert node.state == DISABLED
+    node.handle(cmd(1.0), 0.17)
+    assert node.state == ENABLED
 
 
 def test_heartbeat_reports_state_and_fault(rig) -> None:

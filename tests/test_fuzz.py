@@ -11,7 +11,7 @@ import pytest
 import yaml
 from hypothesis import HealthCheck, example, given, settings
 
-from sarcd import config
+from sarcd import config, trajectory
 from sarcd.control.base import Reference
 from sarcd.daemon import DaemonConfig
 from sarcd.protocol import FrameError, Protocol
@@ -80,8 +80,11 @@ def test_random_config_loads_or_names_the_error(tree: object) -> None:
     except ConfigError as exc:
         assert str(exc).startswith("fuzz.yaml")
         return
-    assert isinstance(cfg, DaemonConfig)
+    # What loads is usable: the law and the reference can be built and give numbers.
     assert cfg.sarc.K_T > 1 and cfg.loop.rate_hz > 0
+    assert all(map(math.isfinite, trajectory.make(cfg.trajectory)(1.0)))
+    ctrl = config.make_controller(cfg)
+    assert math.isfinite(ctrl.step(ctrl.initial(), 0.0, 0.0, 0.0, Reference(0.0, 0.0, 0.0)).current)
 
 
 @FAST

@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
-import yaml
 
 from sarcd import config, sim, trajectory
 from sarcd.schema import ConfigError
@@ -65,7 +65,17 @@ def test_partial_file_takes_defaults(tmp_path: Path) -> None:
     assert ref(10.0).q == pytest.approx(0.3)
 
 
-def test_shipped_scenarios_all_load() -> None:
-    for f in [*sorted(Path(sim.CONFIG_DIR).glob("scenario-*.yaml")), sim.CONFIG_DIR / "paper.yaml"]:
-        data = yaml.safe_load(f.read_text())
-        config.from_dict(sim.Scenario, data, str(f))
+def test_shipped_configs_are_their_schema_defaults() -> None:
+    """config/*.yaml are the annotated defaults: each loads through its schema to exactly the
+    defaults in code (one source of truth), and the VM variant differs only where it says."""
+    from drive_emulator.config import EmulatorConfig
+    from sarcd.daemon import DaemonConfig
+
+    shipped = sorted(p.name for p in sim.CONFIG_DIR.glob("*.yaml"))
+    assert shipped == ["emulator.yaml", "paper.yaml", "sarcd-vm.yaml", "sarcd.yaml"]
+    assert config.load(DaemonConfig, sim.CONFIG_DIR / "sarcd.yaml") == DaemonConfig()
+    assert config.load(EmulatorConfig, sim.CONFIG_DIR / "emulator.yaml") == EmulatorConfig()
+    assert config.load(sim.Scenario, sim.CONFIG_DIR / "paper.yaml") == sim.Scenario()
+    vm = config.load(DaemonConfig, sim.CONFIG_DIR / "sarcd-vm.yaml")
+    assert vm.loop.max_missed_feedback == 100
+    assert replace(vm, loop=replace(vm.loop, max_missed_feedback=5)) == DaemonConfig()

@@ -25,9 +25,8 @@ def test_derivatives_consistent(s: tr.TrajectorySpec) -> None:
         t = k * 0.0123
         a, b = ref(t - h), ref(t + h)
         assert (b.q - a.q) / (2 * h) == pytest.approx(ref(t).v, abs=2e-4)
-        if abs(b.v - a.v) / (2 * h) < 50:  # skip the trapezoid's acceleration corners
-            assert (b.v - a.v) / (2 * h) == pytest.approx(ref(t).a, abs=5e-3) or \
-                s.kind == "trapezoid"
+        if a.a == b.a:  # not straddling one of the trapezoid's acceleration corners
+            assert (b.v - a.v) / (2 * h) == pytest.approx(ref(t).a, abs=5e-3)
 
 
 def test_paper_reference_values() -> None:

@@ -1,0 +1,176 @@
+"""Issue 12's fifteen one-line mutations: each applied alone must make its tests fail.
+
+    .venv/bin/python scripts/mutations.py [--only N,N] [--list]
+
+Each entry names the behaviour, the file, the exact text it replaces and the tests that must
+notice. The tree is copied to a temporary directory once; each mutation is applied there, its
+tests run with the copy first on sys.path, and the file is restored before the next one, so
+this checkout is never touched. Exit 1 if any mutation survived or an entry's old text is no
+longer in its file (after a refactor, a stale entry is an error, not a pass).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@dataclass(frozen=True)
+class Mutation:
+    behaviour: str
+    file: str
+    old: str
+    new: str
+    tests: tuple[str, ...]
+
+
+SAFETY = "tests/test_safety_frames.py"
+MUTATIONS = [
+    Mutation("every fault ends with zero current and Enable 0", "sarcd/daemon.py",
+             "        self._set_state(FAULT)\n        self.send_command(0.0, enable=False)\n",
+             "        self._set_state(FAULT)\n"
+             "        self.send_command(self.last_current, enable=True)\n",
+             (f"{SAFETY}::test_every_frame_from_the_fault_on_is_zero_current_enable_0",)),
+    Mutation("missing feedback holds the last command", "sarcd/daemon.py",
+             "                           self.last_current)\n"
+             "            self.send_command(self.last_current, enable=True)\n",
+             "                           self.last_current)\n"
+             "            self.send_command(0.0, enable=True)\n",
+             (f"{SAFETY}::test_a_missed_feedback_holds_the_last_command_and_pings_no_watchdog",)),
+    Mutation("Enable 0 at start-up clears a latched drive after a restart", "sarcd/daemon.py",
+             "        self.send_command(0.0, enable=False)  # output off, and clear a fault "
+             "latched earlier\n",
+             "",
+             (f"{SAFETY}::test_start_up_enable_0_clears_a_drive_latched_by_an_earlier_run",)),
+    Mutation("a non-finite estimate trips NonFinite", "sarcd/daemon.py",
+             "if not (math.isfinite(out.current) and all(map(math.isfinite, est.values()))):",
+             "if not math.isfinite(out.current):",
+             (f"{SAFETY}::test_a_non_finite_estimate_trips_non_finite",)),
+    Mutation("SIGHUP reload keeps the adaptation state", "sarcd/daemon.py",
+             "        self.ctrl = config.make_controller(new)\n",
+             "        self.ctrl = config.make_controller(new)\n"
+             "        self.law_state = self.ctrl.initial()\n",
+             (f"{SAFETY}::test_reload_keeps_the_adaptation_state_on_the_bus",)),
+    Mutation("the bus-load check refuses a rate over max_load_pct", "sarcd/daemon.py",
+             "    if load > cfg.bus.max_load_pct:\n",
+             "    if load > 100.0:\n",
+             (f"{SAFETY}::test_bus_load_check_refuses_just_above_max_load_pct",)),
+    Mutation("WATCHDOG=1 only from healthy cycles", "sarcd/daemon.py",
+             "            self.send_command(self.last_current, enable=True)\n            return\n"
+             "        fb, t_rx = got\n",
+             "            self.send_command(self.last_current, enable=True)\n"
+             "            if self.on_healthy_cycle is not None:\n"
+             "                self.on_healthy_cycle()\n            return\n"
+             "        fb, t_rx = got\n",
+             (f"{SAFETY}::test_a_missed_feedback_holds_the_last_command_and_pings_no_watchdog",)),
+    Mutation("Psi^ adapts", "sarcd/control/sarc.py",
+             "drive = ar if ar > g.psi_deadzone else 0.0",
+             "drive = 0.0",
+             ("tests/test_law_exact.py",)),
+    Mutation("--stats uses the real CRC-15", "sarcd/busstats.py",
+             "crc ^= 0x4599", "crc ^= 0x4DD9",
+             ("tests/test_crc15.py",)),
+    Mutation("the trapezoid's acceleration", "sarcd/trajectory.py",
+             "return 0.5 * p.a_max * u * u, p.a_max * u, p.a_max\n",
+             "return 0.5 * p.a_max * u * u, p.a_max * u, -p.a_max\n",
+             ("tests/test_trajectory.py",)),
+    Mutation("the drive watchdog latches until Enable 0", "drive_emulator/node.py",
+             "        if self.state == FAULT:\n            return  # latched: only a disable "
+             "clears it\n",
+             "",
+             ("tests/test_drive_node.py",)),
+    Mutation("overruns skip slots, never burst", "sarcd/loop.py",
+             "            nxt = first_future\n", "",
+             ("tests/test_loop.py",
+              f"{SAFETY}::test_a_stall_skips_slots_and_never_bursts_syncs")),
+    Mutation("stale-counter feedback is ignored", "sarcd/daemon.py",
+             '                self.bad_frames["stale_counter"] += 1\n'
+             "                return None\n",
+             '                self.bad_frames["stale_counter"] += 1\n',
+             ("tests/test_faults.py",)),
+    Mutation("the adaptation sign ((B+k)^ update)", "sarcd/control/sarc.py",
+             "Bk -= dt * (o1[1] * v * r", "Bk += dt * (o1[1] * v * r",
+             ("tests/test_control.py",)),
+    Mutation("FeedbackLost after max_missed_feedback misses", "sarcd/daemon.py",
+             "if self.consecutive_missed >= self.cfg.loop.max_missed_feedback:",
+             "if self.consecutive_missed > self.cfg.loop.max_missed_feedback:",
+             (f"{SAFETY}::test_feedback_lost_after_exactly_max_missed_with_the_command_held",)),
+]
+
+
+def copy_tree(dest: Path) -> None:
+    """The checkout's files as they are now (committed or not), without ignored ones."""
+    names = subprocess.run(["git", "ls-files", "-co", "--exclude-standard", "-z"], cwd=ROOT,
+                           capture_output=True, check=True).stdout.decode().split("\0")
+    for name in filter(None, names):
+        src = ROOT / name
+        if src.is_file():
+            (dest / name).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, dest / name)
+
+
+def run_tests(tree: Path, tests: tuple[str, ...]) -> tuple[bool, float, str]:
+    """True if the tests passed (the mutant survived)."""
+    env = {**os.environ, "PYTHONPATH": str(tree), "PYTHONDONTWRITEBYTECODE": "1"}
+    t0 = time.monotonic()
+    p = subprocess.run([sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider",
+                        *tests], cwd=tree, env=env, capture_output=True, text=True, timeout=900)
+    tail = [ln for ln in p.stdout.splitlines() if ln.startswith(("FAILED", "ERROR"))][:1]
+    return p.returncode == 0, time.monotonic() - t0, " ".join(tail)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--only", help="comma-separated entry numbers (1-based)")
+    ap.add_argument("--list", action="store_true", help="print the entries and exit")
+    args = ap.parse_args(argv)
+    chosen = [int(n) for n in args.only.split(",")] if args.only else \
+        list(range(1, len(MUTATIONS) + 1))
+    if args.list:
+        for n in chosen:
+            m = MUTATIONS[n - 1]
+            print(f"{n:2d}. {m.behaviour} ({m.file}): {', '.join(m.tests)}")
+        return 0
+    bad = 0
+    with tempfile.TemporaryDirectory(prefix="sarcd-mutations-") as tmp:
+        tree = Path(tmp)
+        copy_tree(tree)
+        probe = subprocess.run([sys.executable, "-c", "import sarcd; print(sarcd.__file__)"],
+                               cwd=tree, env={**os.environ, "PYTHONPATH": str(tree)},
+                               capture_output=True, text=True, check=True).stdout.strip()
+        if not probe.startswith(str(tree)):
+            print(f"the copy is not what gets imported ({probe})", file=sys.stderr)
+            return 2
+        for n in chosen:
+            m = MUTATIONS[n - 1]
+            path = tree / m.file
+            original = path.read_text()
+            hits = original.count(m.old)
+            if hits != 1:
+                print(f"{n:2d}. STALE     {m.behaviour}: old text found {hits} times in {m.file}")
+                bad += 1
+                continue
+            try:
+                path.write_text(original.replace(m.old, m.new))
+                survived, secs, why = run_tests(tree, m.tests)
+            finally:
+                path.write_text(original)
+            verdict = "SURVIVED" if survived else "caught  "
+            bad += survived
+            print(f"{n:2d}. {verdict}  {m.behaviour} ({m.file}; {secs:.0f} s): "
+                  f"{why or ', '.join(m.tests)}", flush=True)
+    print(f"{len(chosen) - bad}/{len(chosen)} caught")
+    return 1 if bad else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -96,7 +96,8 @@ MUTATIONS = [
              '                self.bad_frames["stale_counter"] += 1\n'
              "                return None\n",
              '                self.bad_frames["stale_counter"] += 1\n',
-             ("tests/test_faults.py",)),
+             (f"{SAFETY}::test_answers_a_cycle_late_are_stale_and_never_used",
+              "tests/test_faults.py")),
     Mutation("the adaptation sign ((B+k)^ update)", "sarcd/control/sarc.py",
              "Bk -= dt * (o1[1] * v * r", "Bk += dt * (o1[1] * v * r",
              ("tests/test_control.py",)),
@@ -124,7 +125,7 @@ def run_tests(tree: Path, tests: tuple[str, ...]) -> tuple[bool, float, str]:
     t0 = time.monotonic()
     p = subprocess.run([sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider",
                         *tests], cwd=tree, env=env, capture_output=True, text=True, timeout=900)
-    tail = [ln for ln in p.stdout.splitlines() if ln.startswith(("FAILED", "ERROR"))][:1]
+    tail = [ln for ln in p.stdout.splitlines() if ln.startswith(("FAILED ", "ERROR tests/"))][:1]
     return p.returncode == 0, time.monotonic() - t0, " ".join(tail)
 
 

@@ -65,8 +65,9 @@ def test_watchdog_trips_and_latches_until_disable(rig) -> None:
     node.tick(0.051)
     assert node.state == FAULT and node.output_current() == 0.0
     assert node.faults["CommandTimeout"] == 1
-    node.handle(cmd(3.0), 0.06)  # re-enable without disabling: stays latched
-    node.tick(0.15)  # the next heartbeat reports the latched fault
+    node.handle(cmd(3.0), 0.12)  # re-enable without disabling: stays latched
+    assert node.state == FAULT
+    node.tick(0.15)  # the next heartbeat reports the latched fault (inside a fed watchdog)
     assert node.state == FAULT and node.output_current() == 0.0
     status = [v for n, v in spy.frames() if n == "DriveStatus"]
     assert [(s["State"], s["FaultCode"]) for s in status] == [(1, 0), (2, 1)]

@@ -259,7 +259,7 @@ def test_live_capture_with_stats(capsys: pytest.CaptureFixture, tmp_path: Path) 
     assert [ln.split("  ")[0] for ln in frames] == logged
 
 
-@pytest.mark.parametrize("ext", ["asc", "blf", "csv"])
+@pytest.mark.parametrize("ext", ["asc", "blf", "csv", "trc"])
 def test_python_can_log_formats_decode_the_same(session, tmp_path: Path, ext: str) -> None:
     path, _ = session
     frames = list(read_log(path))[:300]

@@ -241,3 +241,12 @@ def test_bus_load_check_refuses_just_above_max_load_pct() -> None:
 
 def load_at(cfg: DaemonConfig, rate_hz: float) -> float:
     return bus_load_pct(replace(cfg, loop=replace(cfg.loop, rate_hz=rate_hz)))
+
+
+def test_answers_a_cycle_late_are_stale_and_never_used() -> None:
+    # 6 ms at 250 Hz: each DriveFeedback arrives in the next cycle, carrying the old counter.
+    n = 8
+    rc, s, frames, node = run(FaultConfig(delay_ms=6.0),
+                              cfg=daemon_config(RATE, max_missed_feedback=n))
+    assert_safe_fault(rc, s, frames, node, "FeedbackLost")
+    assert s["missed_feedback"] == n and s["bad_frames"]["stale_counter"] >= n - 1

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import copy
 import errno
+import os
+import secrets
 import time
-from collections import deque
 
 import can
 
@@ -24,18 +26,26 @@ class DropOwnEchoes(can.BusABC):
     python-can's udp_multicast delivers every datagram to every socket in the group, the
     sender's too, and cannot turn that off (receive_own_messages=True is unimplemented and
     False is not enforced). Without this, sarcd would take its own CurrentCommand for a second
-    controller on the node. A received frame equal to one sent in the last 64 is dropped once.
+    controller on the node.
+
+    Our frames are told apart by sender, not by content: udp_multicast carries a Message's
+    ``channel`` across the wire (only the timestamp is replaced on receipt), so each frame goes
+    out tagged with a token of this bus, and a frame is dropped only if it carries it. Matching
+    by content would drop a second controller's frame identical to one of ours (a Sync with the
+    same counter) after one of our sends failed, or take our own echoes for a stranger's once
+    more frames were in flight than it remembered.
     """
 
     def __init__(self, inner: can.BusABC) -> None:
         self.inner = inner
-        self.sent: deque[tuple[int, bytes]] = deque(maxlen=64)
+        self.token = f"sarcd-{os.getpid()}-{secrets.token_hex(8)}"
         super().__init__(channel=getattr(inner, "channel_info", "echo-filter"))
         self.channel_info = inner.channel_info
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        self.sent.append((msg.arbitration_id, bytes(msg.data)))
-        self.inner.send(msg, timeout)
+        tagged = copy.copy(msg)
+        tagged.channel = self.token
+        self.inner.send(tagged, timeout)
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         deadline = None if timeout is None else time.monotonic() + timeout
@@ -44,10 +54,9 @@ class DropOwnEchoes(can.BusABC):
             msg = self.inner.recv(left)
             if msg is None:
                 return None, False
-            key = (msg.arbitration_id, bytes(msg.data))
-            if key in self.sent:
-                self.sent.remove(key)
+            if msg.channel == self.token:
                 continue
+            msg.channel = None  # another sender's tag is no channel name
             return msg, False
 
     def shutdown(self) -> None:

@@ -27,24 +27,28 @@ def test_pd_sampled_sticks(pd_sampled) -> None:
 
 def test_sarc_continuous_converges(sarc_continuous) -> None:
     r = sarc_continuous
-    assert r["rms_error_last_1s"] <= 5e-4
-    assert r["final_estimates"]["J"] == pytest.approx(2.0, rel=0.05)
-    assert r["rho_covers_omega_fraction"] >= 0.90
+    # Measured: 7.87e-5 rad, J^ 1.994, coverage 93.9 % (README "Measured"); the law and the
+    # plant are deterministic, so the bounds are the figures with about 25 % of margin.
+    assert r["rms_error_last_1s"] <= 1e-4
+    assert r["final_estimates"]["J"] == pytest.approx(2.0, rel=0.01)
+    assert r["rho_covers_omega_fraction"] >= 0.92
     assert r["stuck_time_s"] < 0.01  # no sticking once compensated
 
 
-def test_sarc_sampled_beats_pd_fifty_fold(sarc_sampled, pd_sampled) -> None:
-    assert sarc_sampled["rms_error_last_1s"] <= 1.5e-3
-    assert pd_sampled["rms_error_last_1s"] >= 50 * sarc_sampled["rms_error_last_1s"]
-    assert 15.0 < sarc_sampled["peak_current"] < 40.0  # the paper's peak is about 25
+def test_sarc_sampled_beats_pd_400_fold(sarc_sampled, pd_sampled) -> None:
+    # Measured: 2.27e-4 rad against PD's 0.131 (575x), peak 24.6 A.
+    assert sarc_sampled["rms_error_last_1s"] <= 3e-4
+    assert pd_sampled["rms_error_last_1s"] >= 400 * sarc_sampled["rms_error_last_1s"]
+    assert 22.0 < sarc_sampled["peak_current"] < 27.0  # the paper's peak is about 25
 
 
 def test_result_survives_halving_the_plant_step(paper, sarc_sampled) -> None:
     fine = run_summary(replace(paper, plant=replace(paper.plant, rate_hz=40000.0)))
-    assert fine["rms_error_last_1s"] == pytest.approx(sarc_sampled["rms_error_last_1s"], rel=0.3)
+    # Measured: RMS 2.274e-4 -> 2.270e-4, J^ 1.997 -> 2.001, tau_st^ 1.445 -> 1.455 (0.7 %).
+    assert fine["rms_error_last_1s"] == pytest.approx(sarc_sampled["rms_error_last_1s"], rel=0.05)
     for k in ("J", "B_plus_kvis", "tau_st"):
         assert fine["final_estimates"][k] == pytest.approx(
-            sarc_sampled["final_estimates"][k], rel=0.03)
+            sarc_sampled["final_estimates"][k], rel=0.015)
 
 
 @pytest.mark.slow

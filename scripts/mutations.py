@@ -34,32 +34,38 @@ class Mutation:
 
 
 SAFETY = "tests/test_safety_frames.py"
+SIM = "tests/test_sim_safety.py"
 MUTATIONS = [
     Mutation("every fault ends with zero current and Enable 0", "sarcd/daemon.py",
              "        self._set_state(FAULT)\n        self.send_command(0.0, enable=False)\n",
              "        self._set_state(FAULT)\n"
              "        self.send_command(self.last_current, enable=True)\n",
-             (f"{SAFETY}::test_every_frame_from_the_fault_on_is_zero_current_enable_0",)),
+             (f"{SAFETY}::test_every_frame_from_the_fault_on_is_zero_current_enable_0",
+              f"{SIM}::test_every_fault_ends_in_zero_current_enable_0")),
     Mutation("missing feedback holds the last command", "sarcd/daemon.py",
              "                           self.last_current)\n"
              "            self.send_command(self.last_current, enable=True)\n",
              "                           self.last_current)\n"
              "            self.send_command(0.0, enable=True)\n",
-             (f"{SAFETY}::test_a_missed_feedback_holds_the_last_command_and_pings_no_watchdog",)),
+             (f"{SAFETY}::test_a_missed_feedback_holds_the_last_command_and_pings_no_watchdog",
+              f"{SIM}::test_drops_are_held_counted_and_never_feed_the_watchdog")),
     Mutation("Enable 0 at start-up clears a latched drive after a restart", "sarcd/daemon.py",
              "        self.send_command(0.0, enable=False)  # output off, and clear a fault "
              "latched earlier\n",
              "",
-             (f"{SAFETY}::test_start_up_enable_0_clears_a_drive_latched_by_an_earlier_run",)),
+             (f"{SAFETY}::test_start_up_enable_0_clears_a_drive_latched_by_an_earlier_run",
+              f"{SIM}::test_start_up_enable_0_clears_a_latched_drive")),
     Mutation("a non-finite estimate trips NonFinite", "sarcd/daemon.py",
              "if not (math.isfinite(out.current) and all(map(math.isfinite, est.values()))):",
              "if not math.isfinite(out.current):",
-             (f"{SAFETY}::test_a_non_finite_estimate_trips_non_finite",)),
+             (f"{SAFETY}::test_a_non_finite_estimate_trips_non_finite",
+              f"{SIM}::test_a_non_finite_estimate_trips_non_finite")),
     Mutation("SIGHUP reload keeps the adaptation state", "sarcd/daemon.py",
              "        self.ctrl = config.make_controller(new)\n",
              "        self.ctrl = config.make_controller(new)\n"
              "        self.law_state = self.ctrl.initial()\n",
-             (f"{SAFETY}::test_reload_keeps_the_adaptation_state_on_the_bus",)),
+             (f"{SAFETY}::test_reload_keeps_the_adaptation_state_on_the_bus",
+              f"{SIM}::test_reload_to_the_same_gains_leaves_the_bus_unchanged")),
     Mutation("the bus-load check refuses a rate over max_load_pct", "sarcd/daemon.py",
              "    if load > cfg.bus.max_load_pct:\n",
              "    if load > 100.0:\n",
@@ -71,7 +77,8 @@ MUTATIONS = [
              "            if self.on_healthy_cycle is not None:\n"
              "                self.on_healthy_cycle()\n            return\n"
              "        fb, t_rx = got\n",
-             (f"{SAFETY}::test_a_missed_feedback_holds_the_last_command_and_pings_no_watchdog",)),
+             (f"{SAFETY}::test_a_missed_feedback_holds_the_last_command_and_pings_no_watchdog",
+              f"{SIM}::test_drops_are_held_counted_and_never_feed_the_watchdog")),
     Mutation("Psi^ adapts", "sarcd/control/sarc.py",
              "drive = ar if ar > g.psi_deadzone else 0.0",
              "drive = 0.0",
@@ -91,20 +98,22 @@ MUTATIONS = [
     Mutation("overruns skip slots, never burst", "sarcd/loop.py",
              "            nxt = first_future\n", "",
              ("tests/test_loop.py",
-              f"{SAFETY}::test_a_stall_skips_slots_and_never_bursts_syncs")),
+              f"{SAFETY}::test_a_stall_skips_slots_and_never_bursts_syncs",
+              f"{SIM}::test_a_stall_skips_exactly_its_slots_and_never_bursts")),
     Mutation("stale-counter feedback is ignored", "sarcd/daemon.py",
              '                self.bad_frames["stale_counter"] += 1\n'
              "                return None\n",
              '                self.bad_frames["stale_counter"] += 1\n',
              (f"{SAFETY}::test_answers_a_cycle_late_are_stale_and_never_used",
-              "tests/test_faults.py")),
+              f"{SIM}::test_every_fault_ends_in_zero_current_enable_0", "tests/test_faults.py")),
     Mutation("the adaptation sign ((B+k)^ update)", "sarcd/control/sarc.py",
              "Bk -= dt * (o1[1] * v * r", "Bk += dt * (o1[1] * v * r",
              ("tests/test_control.py",)),
     Mutation("FeedbackLost after max_missed_feedback misses", "sarcd/daemon.py",
              "if self.consecutive_missed >= self.cfg.loop.max_missed_feedback:",
              "if self.consecutive_missed > self.cfg.loop.max_missed_feedback:",
-             (f"{SAFETY}::test_feedback_lost_after_exactly_max_missed_with_the_command_held",)),
+             (f"{SAFETY}::test_feedback_lost_after_exactly_max_missed_with_the_command_held",
+              f"{SIM}::test_feedback_lost_after_exactly_max_missed_with_the_command_held")),
 ]
 
 
@@ -123,10 +132,11 @@ def run_tests(tree: Path, tests: tuple[str, ...]) -> tuple[bool, float, str]:
     """True if the tests passed (the mutant survived)."""
     env = {**os.environ, "PYTHONPATH": str(tree), "PYTHONDONTWRITEBYTECODE": "1"}
     t0 = time.monotonic()
-    p = subprocess.run([sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider",
+    p = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
                         *tests], cwd=tree, env=env, capture_output=True, text=True, timeout=900)
-    tail = [ln for ln in p.stdout.splitlines() if ln.startswith(("FAILED ", "ERROR tests/"))][:1]
-    return p.returncode == 0, time.monotonic() - t0, " ".join(tail)
+    failed = [ln.split()[1].split(" - ")[0] for ln in p.stdout.splitlines()
+              if ln.startswith(("FAILED ", "ERROR tests/"))]
+    return p.returncode == 0, time.monotonic() - t0, "; ".join(failed)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -167,8 +177,9 @@ def main(argv: list[str] | None = None) -> int:
                 path.write_text(original)
             verdict = "SURVIVED" if survived else "caught  "
             bad += survived
-            print(f"{n:2d}. {verdict}  {m.behaviour} ({m.file}; {secs:.0f} s): "
-                  f"{why or ', '.join(m.tests)}", flush=True)
+            what = f"caught by {why}" if why else f"tests passed: {', '.join(m.tests)}"
+            print(f"{n:2d}. {verdict}  {m.behaviour} ({m.file}; {secs:.0f} s): {what}",
+                  flush=True)
     print(f"{len(chosen) - bad}/{len(chosen)} caught")
     return 1 if bad else 0
 

@@ -1,0 +1,273 @@
+"""The safety state machine on simulated time (tests/simrig.py): exact counts and frames.
+
+The same promises as tests/test_safety_frames.py, which runs them on the threaded virtual bus;
+here nothing depends on the machine's load, so the figures are exact: every injected drop is
+one miss, one held command and one watchdog ping fewer; a stall of N periods skips exactly N
+slots; a reload to the same gains leaves the bus byte for byte as without it.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import math
+import re
+from dataclasses import replace
+
+import can
+import pytest
+
+from drive_emulator.faults import FaultConfig
+from drive_emulator.node import FAULT as DRIVE_FAULT
+from sarcd import config, sim
+from sarcd.daemon import Daemon
+from tests.busrig import commands, cycles, from_last_sync, off
+from tests.conftest import run_summary
+from tests.harness import PROTO
+from tests.simrig import DaemonEnd, SimTime, run, sim_config
+
+RATE = 250.0
+T = 1.0 / RATE
+
+
+def frame(name: str, **values: float) -> can.Message:
+    fid, data = PROTO.encode(name, values)
+    return can.Message(arbitration_id=fid, data=data, is_extended_id=False)
+
+
+def assert_safe_fault(r, kind: str) -> None:
+    s = r.summary
+    assert r.rc == 1 and s["faults"] == {kind: 1} and s["state"] == "Fault"
+    tail = from_last_sync(r.frames)
+    assert len(tail) == 2 and all(off(c) for c in tail), tail
+    before = commands(r.frames)[:-2]
+    assert off(before[0]) and all(c["Enable"] == 1 for c in before[1:])
+    assert r.drive.state == 0
+    status = [f.values for f in r.frames if f.name == "ControllerStatus"]
+    assert status[-1]["State"] == 3  # Fault, with its code
+    assert status[-1]["FaultCode"] == {"FeedbackLost": 1, "DriveFault": 2, "NonFinite": 3,
+                                       "BusError": 4, "ControllerConflict": 5,
+                                       "EncoderError": 6, "BadFeedback": 7}[kind]
+
+
+@pytest.mark.parametrize("faults,kind,t_fault", [
+    (FaultConfig(fault_at_s=0.8, fault_kind="OverCurrent"), "DriveFault", 0.8),
+    (FaultConfig(fault_at_s=0.8, fault_kind="EncoderError"), "EncoderError", 0.8),
+    (FaultConfig(spike_fraction=1.0), "BadFeedback", 0.0),
+    (FaultConfig(silent_at_s=0.8, silent_for_s=1.0), "FeedbackLost", 0.8),
+    (FaultConfig(delay_ms=6.0), "FeedbackLost", 0.0),  # every answer a cycle late: stale
+])
+def test_every_fault_ends_in_zero_current_enable_0(faults: FaultConfig, kind: str,
+                                                    t_fault: float) -> None:
+    r = run(sim_config(RATE), faults, duration=2.0)
+    assert_safe_fault(r, kind)
+    n = r.summary["cycles"]
+    assert t_fault * RATE <= n <= t_fault * RATE + 6  # 5 misses, or the next feedback
+    if kind == "FeedbackLost":
+        assert r.summary["missed_feedback"] == 5
+    if faults.delay_ms:
+        assert r.summary["bad_frames"]["stale_counter"] == 4  # the 5th is still in flight
+    if kind == "BadFeedback":
+        assert r.summary["bad_frames"]["implausible"] == 5
+
+
+def test_feedback_lost_after_exactly_max_missed_with_the_command_held() -> None:
+    for n in (3, 5, 8):
+        r = run(sim_config(RATE, max_missed_feedback=n),
+                FaultConfig(silent_at_s=0.8, silent_for_s=1.0))
+        assert_safe_fault(r, "FeedbackLost")
+        cs = cycles(r.frames)
+        assert [c.answered for c in cs[-n - 1:]] == [True] + [False] * n
+        held = [c.command for c in cs[-n:-1]]
+        last = cs[-n].before
+        assert last["Enable"] == 1 and last["Current"] != 0.0
+        assert all(c["Enable"] == 1 and c["Current"] == last["Current"] for c in held)
+
+
+def test_drops_are_held_counted_and_never_feed_the_watchdog(
+        caplog: pytest.LogCaptureFixture) -> None:
+    with caplog.at_level(logging.WARNING, logger="sarcd"):
+        r = run(sim_config(RATE, max_missed_feedback=25),
+                FaultConfig(drop_fraction=0.05, seed=1), duration=3.0)
+    s = r.summary
+    dropped = r.drive.inject.injected["dropped"]
+    assert r.rc == 0 and s["faults"] == {} and dropped >= 20
+    assert s["missed_feedback"] == dropped and s["cycles"] == 3.0 * RATE + 1
+    missed = [c for c in cycles(r.frames) if c.command is not None and not c.answered]
+    assert len(missed) == dropped
+    assert all(c.command["Enable"] == 1 and c.command["Current"] == c.before["Current"]
+               for c in missed)
+    assert r.healthy == s["cycles"] - dropped
+    # One warning line per kind per second of the daemon's clock, the rest counted in it.
+    lines = [m.getMessage() for m in caplog.records if "no feedback for cycle" in m.getMessage()]
+    times = [c.t for c in missed]
+    expect, last = [], -math.inf
+    for t in times:
+        if t - last >= 1.0:
+            expect.append(t)
+            last = t
+    assert len(lines) == len(expect) >= 3
+    held = [int(m.group(1)) if (m := re.search(r"\((\d+) more", ln)) else 0 for ln in lines]
+    assert held[0] == 0 and sum(held) == sum(t < expect[-1] for t in times) - len(expect) + 1
+
+
+def test_spikes_are_implausible_held_and_ping_no_watchdog() -> None:
+    r = run(sim_config(RATE, max_missed_feedback=25),
+            FaultConfig(spike_fraction=0.02, seed=2), duration=3.0)
+    s = r.summary
+    n = r.drive.inject.injected["spike"]
+    assert r.rc == 0 and n >= 10 and s["bad_frames"] == {"implausible": n}
+    assert r.healthy == s["cycles"] - n
+    assert max(abs(c["Current"]) for c in commands(r.frames)) < 30.0
+
+
+def test_start_up_enable_0_clears_a_latched_drive() -> None:
+    def latch(end: DaemonEnd, node, time: SimTime) -> None:
+        node.handle(frame("CurrentCommand", Current=1.0, Counter=0, Enable=1), 0.0)
+        time.advance(0.1)  # the previous controller died: the drive's watchdog latches
+        assert node.state == DRIVE_FAULT
+
+    r = run(sim_config(RATE), before=latch, duration=1.0)
+    assert r.rc == 0 and r.summary["faults"] == {} and r.drive.state == 0
+    assert r.drive.faults == {"CommandTimeout": 1}
+    first = next(f for f in r.frames if f.name in ("Sync", "CurrentCommand") and f.t > 0.05)
+    assert first.name == "CurrentCommand" and off(first.values)
+
+
+def test_a_stall_skips_exactly_its_slots_and_never_bursts() -> None:
+    stalled = []
+
+    def stall(t: float) -> float:
+        if t >= 1.0 and not stalled:
+            stalled.append(t)
+            return 10 * T  # 40 ms: under the drive's 50 ms command watchdog
+        return 0.0
+
+    r = run(sim_config(RATE), stall=stall, duration=2.0)
+    s = r.summary
+    assert r.rc == 0 and s["faults"] == {}
+    assert s["overruns"] == 1 and s["skipped_slots"] == 10
+    syncs = [f for f in r.frames if f.name == "Sync"]
+    gaps = [(int(b.values["Counter"]) - int(a.values["Counter"])) % 256 - 1
+            for a, b in itertools.pairwise(syncs)]
+    assert sorted(gaps)[-2:] == [0, 10]
+    intervals = [b.t - a.t for a, b in itertools.pairwise(syncs)]
+    assert min(intervals) >= T * (1 - 1e-6)  # no two Syncs closer than a period
+    assert s["cycles"] + s["skipped_slots"] == 2.0 * RATE + 1
+
+
+def test_a_non_finite_estimate_trips_non_finite(monkeypatch: pytest.MonkeyPatch) -> None:
+    from tests.test_safety_frames import NanEstimateAfter
+
+    real = config.make_controller
+    monkeypatch.setattr(config, "make_controller", lambda cfg: NanEstimateAfter(real(cfg), 0.8))
+    r = run(sim_config(RATE))
+    assert_safe_fault(r, "NonFinite")
+    assert r.summary["cycles"] == 0.8 * RATE + 1
+
+
+def test_a_nan_current_never_reaches_the_bus(monkeypatch: pytest.MonkeyPatch) -> None:
+    real = config.make_controller
+
+    def poisoned(cfg):
+        ctrl = real(cfg)
+        step = ctrl.step
+
+        def nan_step(state, t, q, qdot, ref):
+            out = step(state, t, q, qdot, ref)
+            return out._replace(current=math.nan) if t >= 0.8 else out
+
+        ctrl.step = nan_step
+        return ctrl
+
+    monkeypatch.setattr(config, "make_controller", poisoned)
+    r = run(sim_config(RATE))
+    assert_safe_fault(r, "NonFinite")
+    assert all(math.isfinite(c["Current"]) for c in commands(r.frames))
+
+
+def test_another_controller_on_the_node_trips_controller_conflict() -> None:
+    def rogue(d: Daemon, end: DaemonEnd, time: SimTime) -> None:
+        time.at(1.0, lambda: end.inject(frame("Sync", Counter=3)))
+
+    r = run(sim_config(RATE), during=rogue)
+    assert_safe_fault(r, "ControllerConflict")
+    assert r.summary["cycles"] == 1.0 * RATE  # read in the cycle due at 1.0 s, before it counts
+
+
+def test_bad_frames_are_counted_by_kind_and_survived() -> None:
+    junk = [can.Message(arbitration_id=0x555, data=b"\xde\xad", is_extended_id=False),
+            can.Message(arbitration_id=0x121, data=b"\x00" * 5, is_extended_id=False),
+            can.Message(arbitration_id=0x701, data=bytes([9] + [0] * 7), is_extended_id=False),
+            can.Message(arbitration_id=0x181, is_remote_frame=True, is_extended_id=False),
+            frame("DriveFeedback", Position=0, Velocity=0.0, Counter=0, Enabled=1, Fault=0,
+                  EncoderError=0)]  # feedback for another cycle: stale
+
+    def inject(d: Daemon, end: DaemonEnd, time: SimTime) -> None:
+        for k in range(3):
+            for msg in junk:
+                time.at(0.5 + 0.1 * k, lambda m=msg: end.inject(m))
+
+    r = run(sim_config(RATE), during=inject)
+    s = r.summary
+    assert r.rc == 0 and s["faults"] == {}
+    assert s["bad_frames"] == {"unknown_id": 3, "wrong_length": 3, "out_of_range": 3,
+                               "error_or_remote": 3, "stale_counter": 3}
+    assert s["missed_feedback"] == 0
+
+
+def test_reload_to_the_same_gains_leaves_the_bus_unchanged() -> None:
+    cfg = sim_config(RATE)
+
+    def hup(d: Daemon, end: DaemonEnd, time: SimTime) -> None:
+        d.reload = lambda: cfg
+        time.at(1.2, lambda: setattr(d, "reload_requested", True))  # what SIGHUP does
+
+    plain, reloaded = run(cfg), run(cfg, during=hup)
+    assert reloaded.summary["reloads"] == {"applied": 1}
+    assert [(f.name, f.values) for f in reloaded.frames] == \
+        [(f.name, f.values) for f in plain.frames]
+
+
+def test_reload_with_new_gains_keeps_the_adaptation_state() -> None:
+    cfg = sim_config(RATE)
+    new = replace(cfg, sarc=replace(cfg.sarc, K_D=3.0))
+
+    def hup(d: Daemon, end: DaemonEnd, time: SimTime) -> None:
+        d.reload = lambda: new
+        time.at(1.2, lambda: setattr(d, "reload_requested", True))
+
+    plain, reloaded = run(cfg), run(cfg, during=hup)
+    assert reloaded.summary["reloads"] == {"applied": 1}
+    j = {name: [(f.t, f.values["JHat"]) for f in r.frames if f.name == "ControllerStatus"]
+         for name, r in (("plain", plain), ("reloaded", reloaded))}
+    # Up to the reload the two runs are the same; the first status after it differs only by
+    # what one status period (0.1 s) under the new K_D changes, not by a reset to J^ = 1.
+    first_after = next(k for k, (t, _) in enumerate(j["reloaded"]) if t > 1.2)
+    assert j["reloaded"][:first_after] == j["plain"][:first_after]
+    before = j["plain"][first_after - 1][1]
+    assert before > 1.5
+    assert j["reloaded"][first_after][1] == pytest.approx(j["plain"][first_after][1], abs=0.05)
+    bad = replace(cfg, bus=replace(cfg.bus, node_id=3))
+
+    def bad_hup(d: Daemon, end: DaemonEnd, time: SimTime) -> None:
+        d.reload = lambda: bad
+        time.at(1.2, lambda: setattr(d, "reload_requested", True))
+
+    rejected = run(cfg, during=bad_hup)
+    assert rejected.summary["reloads"] == {"rejected": 1}
+    assert [(f.name, f.values) for f in rejected.frames] == \
+        [(f.name, f.values) for f in plain.frames]
+
+
+def test_tracking_over_the_bus_matches_the_simulator() -> None:
+    """With no scheduling noise the daemon over the bus is the offline sampled loop: the same
+    law, plant and rate. Measured: RMS e over [3, 4] s 3.35e-4 against sarc-sim's 3.63e-4,
+    J^ 2.033 against 2.036 (the drive's tick adds a little plant-step phase)."""
+    ref = run_summary(replace(sim.load_scenario("paper"), duration=4.0, control_rate_hz=RATE))
+    r = run(sim_config(RATE), duration=4.0)
+    assert r.rc == 0
+    ratio = r.summary["rms_error_last_1s"] / ref["rms_error_last_1s"]
+    assert 0.8 <= ratio <= 1.1
+    assert r.summary["final_estimates"]["J"] == pytest.approx(ref["final_estimates"]["J"],
+                                                              abs=0.01)

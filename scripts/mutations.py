@@ -134,9 +134,13 @@ def run_tests(tree: Path, tests: tuple[str, ...]) -> tuple[bool, float, str]:
     t0 = time.monotonic()
     p = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
                         *tests], cwd=tree, env=env, capture_output=True, text=True, timeout=900)
-    failed = [ln.split()[1].split(" - ")[0] for ln in p.stdout.splitlines()
-              if ln.startswith(("FAILED ", "ERROR tests/"))]
-    return p.returncode == 0, time.monotonic() - t0, "; ".join(failed)
+    failed: list[str] = []  # each failing test once, without its parameters
+    for ln in p.stdout.splitlines():
+        if ln.startswith(("FAILED ", "ERROR tests/")):
+            name = ln.split()[1].split("[")[0].removeprefix("tests/")
+            if name not in failed:
+                failed.append(name)
+    return p.returncode == 0, time.monotonic() - t0, ", ".join(failed)
 
 
 def main(argv: list[str] | None = None) -> int:

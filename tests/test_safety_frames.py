@@ -108,8 +108,8 @@ def test_a_missed_feedback_holds_the_last_command_and_pings_no_watchdog(
     assert s["missed_feedback"] >= len(missed) - 3  # a few answers raced the spy's view
     # Rate-limited warnings: one line per kind per second, with the count held back.
     lines = [r.getMessage() for r in caplog.records if "no feedback for cycle" in r.getMessage()]
+    # (tests/test_sim_safety.py checks the held-back counts exactly, on simulated time.)
     assert 1 <= len(lines) <= 3 < s["missed_feedback"]
-    assert any("more since last report" in ln for ln in lines[1:]) or len(lines) == 1
 
 
 def test_start_up_enable_0_clears_a_drive_latched_by_an_earlier_run() -> None:

@@ -271,3 +271,57 @@ def test_tracking_over_the_bus_matches_the_simulator() -> None:
     assert 0.8 <= ratio <= 1.1
     assert r.summary["final_estimates"]["J"] == pytest.approx(ref["final_estimates"]["J"],
                                                               abs=0.01)
+
+
+GOLDEN_LOG = [
+    ("INFO", "state WaitFeedback"),
+    ("INFO", "state Running"),
+    ("WARNING", "no feedback for cycle 25, holding -21.644 A"),
+    ("WARNING", "implausible feedback in cycle 41 (position 99842, velocity -0.824), "
+                "holding -24.898 A"),
+    ("INFO", "reload applied at cycle 76: sarc (adaptation state kept)"),
+    ("ERROR", "reload rejected, running on the old configuration: bus changed; that needs a "
+              "restart"),
+    ("INFO", "reload applied at cycle 226: no change (adaptation state kept)"),
+    ("WARNING", "ignored frame 0x555: unknown_id: 0x555 is not in sarcd.dbc"),
+    ("WARNING", "no feedback for cycle 35, holding 0.547 A (12 more since last report)"),
+    ("WARNING", "overrun: 1 cycles so far, 7 slots skipped"),
+    ("WARNING", "implausible feedback in cycle 129 (position 99553, velocity -0.997), "
+                "holding -20.333 A (6 more since last report)"),
+    ("WARNING", "no feedback for cycle 31, holding 19.951 A (8 more since last report)"),
+    ("ERROR", "fault FeedbackLost: 5 cycles without feedback; commanding zero current and "
+              "disabling the drive"),
+    ("INFO", "state Fault (FeedbackLost)"),
+]
+
+
+def test_the_log_says_what_happened(caplog: pytest.LogCaptureFixture) -> None:
+    """The log of one eventful run, line for line: states, reloads applied and rejected with
+    the reason, rate-limited warnings with the count held back, the overrun, the fault. On
+    simulated time every figure in it is exact."""
+    cfg = sim_config(RATE)
+    new = replace(cfg, sarc=replace(cfg.sarc, K_D=3.0))
+    moved = replace(cfg, bus=replace(cfg.bus, node_id=3))
+    answers = iter([new, moved, None, new])  # None: the file could not be read
+    stalled: list[float] = []
+
+    def during(d: Daemon, end: DaemonEnd, time: SimTime) -> None:
+        d.reload = lambda: next(answers)
+        for t in (0.3, 0.5, 0.7, 0.9):
+            time.at(t, lambda: setattr(d, "reload_requested", True))
+        time.at(1.1, lambda: end.inject(can.Message(arbitration_id=0x555, data=b"\x01",
+                                                    is_extended_id=False)))
+
+    def stall(t: float) -> float:
+        if t >= 1.3 and not stalled:
+            stalled.append(t)
+            return 0.03
+        return 0.0
+
+    with caplog.at_level(logging.INFO, logger="sarcd"):
+        r = run(cfg, FaultConfig(drop_fraction=0.05, seed=4, spike_fraction=0.02,
+                                 silent_at_s=2.2, silent_for_s=1.0),
+                duration=3.0, during=during, stall=stall)
+    assert r.rc == 1 and r.summary["reloads"] == {"applied": 2, "rejected": 2}
+    assert [(rec.levelname, rec.getMessage()) for rec in caplog.records
+            if rec.name == "sarcd"] == GOLDEN_LOG

@@ -1,0 +1,49 @@
+#!/usr/bin/env bash
+# Mutation testing of the safety-critical code with mutmut 3 ([tool.mutmut] in pyproject.toml):
+# the daemon's cycle, safety state machine, reload and configuration checks; the scheduler's
+# deadlines; the SARC and PD steps; the drive node's commands, watchdog and latches. Judged
+# by the deterministic tests only (simulated-time rig, law, scheduler, drive node). Prints the
+# score and every surviving mutant with its diff. Not in CI: about 15 min on this machine.
+#
+#   bash scripts/mutmut.sh            # the selection below
+#   bash scripts/mutmut.sh 'sarcd.loop.*'   # or any mutmut name globs
+set -euo pipefail
+cd "$(dirname "$0")/.."
+[ -x .venv/bin/mutmut ] || .venv/bin/pip install -q -e '.[test,mutation]'
+SELECTION=(
+  'sarcd.daemon.x_bus_load_pct__*' 'sarcd.daemon.x_check__*' 'sarcd.daemon.x_reload_changes__*'
+  'sarcd.daemon.xǁDaemonǁapply_reload__*' 'sarcd.daemon.xǁDaemonǁtrip__*'
+  'sarcd.daemon.xǁDaemonǁsend_command__*' 'sarcd.daemon.xǁDaemonǁ_classify__*'
+  'sarcd.daemon.xǁDaemonǁawait_feedback__*' 'sarcd.daemon.xǁDaemonǁcycle__*'
+  'sarcd.daemon.xǁDaemonǁplausible__*' 'sarcd.daemon.xǁDaemonǁrun__*'
+  'sarcd.daemon.xǁDaemonǁshutdown__*'
+  'sarcd.loop.xǁDeadlinesǁ*'
+  'sarcd.control.sarc.xǁSarcControllerǁstep__*' 'sarcd.control.pd.xǁPDControllerǁstep__*'
+  'drive_emulator.node.xǁDriveNodeǁhandle__*' 'drive_emulator.node.xǁDriveNodeǁon_command__*'
+  'drive_emulator.node.xǁDriveNodeǁtrip__*' 'drive_emulator.node.xǁDriveNodeǁtick__*'
+  'drive_emulator.node.xǁDriveNodeǁoutput_current__*'
+)
+[ $# -gt 0 ] && SELECTION=("$@")
+start=$(date +%s)
+.venv/bin/mutmut run "${SELECTION[@]}" > mutants/run.log 2>&1 || true
+.venv/bin/python - "$(( $(date +%s) - start ))" "${SELECTION[@]}" <<'PY'
+import fnmatch, subprocess, sys
+secs, globs = sys.argv[1], sys.argv[2:]
+out = subprocess.run([".venv/bin/mutmut", "results", "--all", "true"], capture_output=True,
+                     text=True, check=True).stdout
+rows = [ln.strip().rsplit(": ", 1) for ln in out.splitlines() if ": " in ln]
+rows = [(n, s) for n, s in rows if any(fnmatch.fnmatch(n, g) for g in globs)]
+by = {}
+for n, s in rows:
+    by.setdefault(s, []).append(n)
+killed = len(by.get("killed", []))
+print(f"{len(rows)} mutants in {secs} s: " + ", ".join(f"{k} {len(v)}" for k, v in sorted(by.items())))
+print(f"score: {killed}/{len(rows)} killed = {100 * killed / max(len(rows), 1):.1f} %")
+for s, names in sorted(by.items()):
+    if s == "killed":
+        continue
+    for n in names:
+        diff = subprocess.run([".venv/bin/mutmut", "show", n], capture_output=True, text=True).stdout
+        body = [ln for ln in diff.splitlines() if ln[:1] in "+-" and ln[:3] not in ("+++", "---")]
+        print(f"\n{s}: {n}\n  " + "\n  ".join(body))
+PY

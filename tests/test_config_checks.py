@@ -1,0 +1,65 @@
+"""The checks the per-key schema cannot make: bus load against the bitrate, and what a reload
+may change. Exact messages: they are what an operator reads."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import pytest
+
+from sarcd.daemon import DaemonConfig, ReloadError, bus_load_pct, check, reload_changes
+from sarcd.schema import ConfigError
+
+
+def at_rate(cfg: DaemonConfig, rate_hz: float) -> DaemonConfig:
+    return replace(cfg, loop=replace(cfg.loop, rate_hz=rate_hz))
+
+
+def test_a_load_exactly_at_the_limit_is_allowed() -> None:
+    cfg = at_rate(DaemonConfig(), 2000.0)
+    exact = replace(cfg, bus=replace(cfg.bus, max_load_pct=bus_load_pct(cfg)))
+    check(exact, "f.yaml")  # at the limit is within it
+
+
+def test_the_refusal_names_file_key_figures_and_remedy() -> None:
+    cfg = at_rate(DaemonConfig(), 3000.0)
+    with pytest.raises(ConfigError) as info:
+        check(cfg, "/etc/sarcd/sarcd.yaml")
+    assert str(info.value) == (
+        "/etc/sarcd/sarcd.yaml: loop.rate_hz: 3000 Hz needs up to 90% of 1000000 bit/s, above "
+        "bus.max_load_pct 80%; lower the rate or raise the bitrate")
+    slow = replace(cfg, bus=replace(cfg.bus, bitrate=500_000), loop=replace(cfg.loop,
+                                                                          rate_hz=1500.0))
+    with pytest.raises(ConfigError, match="1500 Hz needs up to 91% of 500000 bit/s"):
+        check(slow, "f.yaml")
+
+
+def test_bus_load_counts_every_frame_at_its_worst_case_length() -> None:
+    cfg = DaemonConfig()
+    # Sync 65 + CurrentCommand 95 + DriveFeedback 135 bits a cycle; ControllerStatus 135 bits
+    # at 10 Hz and DriveStatus 135 bits at the drive's 100 Hz at most.
+    assert bus_load_pct(at_rate(cfg, 1000.0)) == pytest.approx(
+        100 * (295 * 1000 + 135 * 10 + 135 * 100) / 1e6)
+    fast_status = replace(cfg, loop=replace(cfg.loop, status_rate_hz=100.0))
+    assert bus_load_pct(fast_status) - bus_load_pct(cfg) == pytest.approx(100 * 135 * 90 / 1e6)
+
+
+def test_reload_changes_names_the_sections_that_changed() -> None:
+    cfg = DaemonConfig()
+    assert reload_changes(cfg, cfg) == []
+    gains = replace(cfg, sarc=replace(cfg.sarc, K_D=3.0))
+    assert reload_changes(cfg, gains) == ["sarc"]
+    both = replace(gains, pd=replace(cfg.pd, kp=cfg.pd.kp * 2))
+    assert reload_changes(cfg, both) == ["sarc", "pd"]
+
+
+def test_reload_refuses_what_needs_a_restart_and_says_which() -> None:
+    cfg = DaemonConfig()
+    moved = replace(cfg, bus=replace(cfg.bus, node_id=3), counts_per_rev=4096)
+    with pytest.raises(ReloadError) as info:
+        reload_changes(cfg, moved)
+    assert str(info.value) == "bus, counts_per_rev changed; that needs a restart"
+    started = replace(cfg, sarc=replace(cfg.sarc, initial=replace(cfg.sarc.initial, J=3.0)))
+    with pytest.raises(ReloadError) as info:
+        reload_changes(cfg, started)
+    assert str(info.value) == "sarc.initial changed; initial estimates apply only at start"

@@ -3,32 +3,41 @@
 The threaded rig (tests/harness.py) shares the GIL and the wall clock with whatever else the
 machine runs, so its counts carry the scheduler's noise: on a busy machine a 2 % drop test
 counted 104 misses for 15 drops. Here the daemon's clock and sleep, the drive's clock and the
-bus are one timeline. Every frame arrives a fixed latency after it was sent, the drive is
-ticked as its own loop would tick it, and nothing else runs: each count in the summary is the
-injection's, exactly. What real scheduling does to the loop is tested with two processes
-(test_link_twoproc.py) and in the vcan guest.
+bus are one timeline. Every frame lands a fixed latency after it was sent, the drive is ticked
+as its own loop would tick it (every millisecond, and when a delayed frame is due), and nothing
+else runs: each count in the summary is the injection's, exactly. What real scheduling does to
+the loop is tested with two processes (test_link_twoproc.py) and in the vcan guest.
+
+Used by the tests that pin behaviour to exact figures, and by mutation testing
+(scripts/mutations.py, scripts/mutmut.sh), which needs verdicts that do not move with the load.
 """
 
 from __future__ import annotations
 
 import heapq
 import itertools
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
 
 import can
 
 from drive_emulator.config import EmulatorConfig
+from drive_emulator.faults import FaultConfig
 from drive_emulator.node import DriveNode
 from sarcd.daemon import Daemon, DaemonConfig
+from tests.busrig import Frame
 from tests.harness import PROTO
+
+TICK = 1e-3  # the drive thread's poll, in simulated seconds
+LATENCY = 100e-6  # send to arrival, every frame
 
 
 @dataclass(order=True)
 class _Event:
     t: float
     seq: int
-    to: str = field(compare=False)  # "drive" or "sarcd"
-    msg: can.Message = field(compare=False)
+    to: str = field(compare=False)  # "drive", "sarcd" or "action"
+    item: object = field(compare=False)  # a can.Message, or a callable for "action"
 
 
 class _DriveSide:
@@ -42,10 +51,10 @@ class _DriveSide:
 
 
 class SimBus(can.BusABC):
-    """sarcd's bus; owns the timeline, the drive node and a log of every frame sent."""
+    """sarcd's bus, and the timeline: the drive node, the wire, scheduled actions, a log."""
 
-    def __init__(self, emulator: EmulatorConfig | None = None, latency: float = 100e-6,
-                 tick: float = 1e-3) -> None:
+    def __init__(self, emulator: EmulatorConfig | None = None, latency: float = LATENCY,
+                 tick: float = TICK) -> None:
         self.t = 0.0
         self.latency, self.tick_period = latency, tick
         self.events: list[_Event] = []
@@ -55,7 +64,9 @@ class SimBus(can.BusABC):
         self.node = DriveNode(_DriveSide(self), emulator or EmulatorConfig(),
                               clock=lambda: self.t)
         self.next_tick = 0.0
-        self.stalls: list[tuple[float, float]] = []  # (at, for): sarcd's process frozen
+        # Extra time lost in each of sarcd's sleeps, from the sleep's start time: a frozen
+        # process, while the drive and the wire go on.
+        self.stall: Callable[[float], float] = lambda _t: 0.0
         super().__init__(channel="sim")
 
     # -- the timeline ------------------------------------------------------------------------
@@ -63,14 +74,26 @@ class SimBus(can.BusABC):
         return self.t
 
     def sleep(self, dt: float) -> None:
+        self.advance(dt + self.stall(self.t))
+
+    def advance(self, dt: float) -> None:
         self.advance_to(self.t + max(0.0, dt))
+
+    def at(self, t: float, action: Callable[[], None]) -> None:
+        """Run ``action`` when the timeline reaches ``t`` (e.g. a reload request mid-run)."""
+        heapq.heappush(self.events, _Event(t, next(self._seq), "action", action))
 
     def post(self, sender: str, msg: can.Message) -> None:
         msg = can.Message(arbitration_id=msg.arbitration_id, data=bytes(msg.data),
-                          is_extended_id=msg.is_extended_id, timestamp=self.t)
+                          is_extended_id=msg.is_extended_id,
+                          is_remote_frame=msg.is_remote_frame, timestamp=self.t)
         self.log.append((self.t, sender, msg))
-        to = "sarcd" if sender == "drive" else "drive"
+        to = "sarcd" if sender != "sarcd" else "drive"
         heapq.heappush(self.events, _Event(self.t + self.latency, next(self._seq), to, msg))
+
+    def inject(self, msg: can.Message) -> None:
+        """A frame from some other node on the bus, now."""
+        self.post("other", msg)
 
     def _next_drive_time(self) -> float:
         t = self.next_tick
@@ -79,7 +102,8 @@ class SimBus(can.BusABC):
         return t
 
     def advance_to(self, target: float) -> None:
-        """Run the drive and the wire up to ``target``; sarcd's inbox fills as frames land."""
+        """Run the drive, the wire and the actions up to ``target``; sarcd's inbox fills as
+        frames land."""
         while True:
             t_ev = self.events[0].t if self.events else float("inf")
             t_drive = self._next_drive_time()
@@ -90,9 +114,11 @@ class SimBus(can.BusABC):
             if t_ev <= t_drive:
                 ev = heapq.heappop(self.events)
                 if ev.to == "drive":
-                    self.node.handle(ev.msg, self.t)
+                    self.node.handle(ev.item, self.t)
+                elif ev.to == "sarcd":
+                    self.inbox.append(ev.item)
                 else:
-                    self.inbox.append(ev.msg)
+                    ev.item()
             else:
                 self.node.tick(self.t)
                 if self.t >= self.next_tick:
@@ -102,13 +128,6 @@ class SimBus(can.BusABC):
     # -- sarcd's side -----------------------------------------------------------------------
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self.post("sarcd", msg)
-        self._stall()
-
-    def _stall(self) -> None:
-        """A scheduled freeze of sarcd's process: time (and the drive) goes on without it."""
-        while self.stalls and self.stalls[0][0] <= self.t:
-            _, length = self.stalls.pop(0)
-            self.advance_to(self.t + length)
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         # BusABC.recv re-polls until its wall-clock timeout: on this timeline that would let
@@ -127,8 +146,8 @@ class SimBus(can.BusABC):
         return self.recv(timeout), False
 
     # -- what happened ----------------------------------------------------------------------
-    def frames(self, sender: str | None = None) -> list[tuple[float, str, dict[str, float]]]:
-        """Every decodable frame sent (by ``sender`` if given): (time, name, values)."""
+    def frames(self, sender: str | None = None) -> list[Frame]:
+        """Every decodable frame sent (by ``sender`` if given), in order, with its time."""
         out = []
         for t, who, msg in self.log:
             if sender is not None and who != sender:
@@ -137,16 +156,55 @@ class SimBus(can.BusABC):
                 name, _node, values = PROTO.decode(msg.arbitration_id, bytes(msg.data))
             except ValueError:
                 continue
-            out.append((t, name, values))
+            out.append(Frame(t, name, values))
         return out
 
 
-def run(cfg: DaemonConfig, emulator: EmulatorConfig | None = None, duration: float = 3.0,
-        **bus_kw: float) -> tuple[Daemon, SimBus, int]:
-    """One daemon run on the simulated timeline; returns the daemon, the bus and the exit code."""
-    bus = SimBus(emulator, **bus_kw)
-    d = Daemon(bus, cfg, clock=bus.clock, sleep=bus.sleep)
+@dataclass
+class Run:
+    rc: int
+    summary: dict
+    frames: list[Frame]  # every frame on the bus, in order
+    drive: DriveNode
+    daemon: Daemon
+    bus: SimBus
+    healthy: int = 0  # cycles that fed the service watchdog
+
+
+def sim_config(rate_hz: float = 250.0, **loop: float) -> DaemonConfig:
+    """sarcd's defaults at ``rate_hz``: nothing stalls here, so no tolerance is added."""
+    cfg = DaemonConfig()
+    return replace(cfg, loop=replace(cfg.loop, rate_hz=rate_hz, **loop))
+
+
+def run(cfg: DaemonConfig | None = None, faults: FaultConfig | None = None,
+        duration: float = 2.0, stall: Callable[[float], float] | None = None,
+        before: Callable[[SimBus, DriveNode], None] | None = None,
+        during: Callable[[Daemon, SimBus], None] | None = None,
+        emulator: EmulatorConfig | None = None, **daemon_kw) -> Run:
+    """One run of sarcd against the emulated drive on the simulated timeline.
+
+    ``before(bus, drive)`` acts before sarcd starts; ``during(daemon, bus)`` before its loop
+    (use ``bus.at(t, ...)`` to act mid-run); ``stall(t)`` freezes sarcd in its sleeps.
+    """
+    emu = emulator or EmulatorConfig()
+    if faults is not None:
+        emu = replace(emu, faults=faults)
+    bus = SimBus(emu)
+    if stall is not None:
+        bus.stall = stall
+    if before is not None:
+        before(bus, bus.node)
+    healthy = [0]
+
+    def ping() -> None:
+        healthy[0] += 1
+
+    d = Daemon(bus, cfg or sim_config(), clock=bus.clock, sleep=bus.sleep,
+               on_healthy_cycle=ping, **daemon_kw)
+    if during is not None:
+        during(d, bus)
     rc = d.run(duration=duration)
-    bus.advance_to(bus.t + 10 * bus.latency)  # the last frames land
+    bus.advance(10 * bus.latency + TICK)  # the last frames land and the drive handles them
     bus.shutdown()  # nothing to release; its log stays readable
-    return d, bus, rc
+    return Run(rc, d.summary(), bus.frames(), bus.node, d, bus, healthy[0])

@@ -15,10 +15,8 @@ from tests.harness import daemon_config
 
 @pytest.fixture(scope="module")
 def paper_run() -> dict:
-    d, _bus, rc = simrig.run(daemon_config(1000.0), duration=10.0)
-    s = d.summary()
-    s["rc"] = rc
-    return s
+    r = simrig.run(daemon_config(1000.0), duration=10.0)
+    return {**r.summary, "rc": r.rc}
 
 
 def test_daemon_tracks_like_the_simulator(paper_run: dict, sarc_sampled: dict) -> None:

@@ -27,10 +27,10 @@ PROTO = Protocol()
 def session(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
     """A 2 s closed-loop session at 500 Hz on the simulated timeline (tests/simrig.py), every
     frame written as a candump -L log: the same log on any machine, however busy."""
-    d, bus, _rc = simrig.run(daemon_config(500.0), duration=2.0)
+    r = simrig.run(daemon_config(500.0), duration=2.0)
     path = tmp_path_factory.mktemp("session") / "session.log"
-    path.write_text("".join(format_line(m, "vcan0") + "\n" for _t, _who, m in bus.log))
-    return path, {**d.summary(), "drive_heartbeats": bus.node.heartbeat}
+    path.write_text("".join(format_line(m, "vcan0") + "\n" for _t, _who, m in r.bus.log))
+    return path, {**r.summary, "drive_heartbeats": r.drive.heartbeat}
 
 
 def run(*args: str) -> subprocess.CompletedProcess:
@@ -261,7 +261,7 @@ def test_live_capture_with_stats(capsys: pytest.CaptureFixture, tmp_path: Path) 
     assert [ln.split("  ")[0] for ln in frames] == logged
 
 
-@pytest.mark.parametrize("ext", ["asc", "blf", "csv"])
+@pytest.mark.parametrize("ext", ["asc", "blf", "csv", "trc"])
 def test_python_can_log_formats_decode_the_same(session, tmp_path: Path, ext: str) -> None:
     path, _ = session
     frames = list(read_log(path))[:300]

@@ -10,15 +10,13 @@ disabled.
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import can
 import pytest
 
-from drive_emulator.config import EmulatorConfig
 from drive_emulator.faults import FaultConfig
 from sarcd.daemon import Daemon
 from tests import simrig
+from tests.busrig import commands, cycles
 from tests.harness import daemon_config
 
 RATE = 250.0
@@ -29,33 +27,11 @@ MAX_MISSED = 25
 CONVERGED_RMS = 7e-4
 
 
-def held_commands(bus: simrig.SimBus) -> list[tuple[float, float]]:
-    """(this command, the one before) for every cycle whose Sync got no answer before its
-    command went out."""
-    out, answered, prev = [], False, None
-    for _t, name, v in bus.frames():
-        if name == "Sync":
-            answered, counter = False, v["Counter"]
-        elif name == "DriveFeedback" and v["Counter"] == counter:
-            answered = True
-        elif name == "CurrentCommand":
-            if not answered and prev is not None and v["Enable"] == 1:
-                out.append((v["Current"], prev))
-            prev = v["Current"]
-    return out
-
-
 def run(faults: FaultConfig, duration: float = 3.0, **cfg_kw) -> tuple[dict, dict, list]:
-    d, bus, rc = simrig.run(daemon_config(RATE, max_missed_feedback=MAX_MISSED, **cfg_kw),
-                            replace(EmulatorConfig(), faults=faults), duration=duration)
-    s = d.summary()
-    s["rc"] = rc
-    s["drive_state"] = bus.node.state
-    return s, dict(bus.node.inject.injected), bus.frames("sarcd")
-
-
-def commands(frames: list) -> list[dict]:
-    return [v for _t, n, v in frames if n == "CurrentCommand"]
+    r = simrig.run(daemon_config(RATE, max_missed_feedback=MAX_MISSED, **cfg_kw), faults=faults,
+                   duration=duration)
+    s = {**r.summary, "rc": r.rc, "drive_state": r.drive.state}
+    return s, dict(r.drive.inject.injected), r.frames
 
 
 def rides_through(s: dict) -> None:
@@ -77,18 +53,16 @@ def faulted_safely(s: dict, frames: list, kind: str) -> None:
 
 
 def test_dropped_feedback_is_held_and_counted() -> None:
-    d, bus, rc = simrig.run(daemon_config(RATE, max_missed_feedback=MAX_MISSED),
-                            replace(EmulatorConfig(), faults=FaultConfig(drop_fraction=0.02)))
-    s = d.summary()
-    assert rc == 0 and s["faults"] == {}
-    assert s["rms_error_last_1s"] < CONVERGED_RMS
-    dropped = bus.node.inject.injected["dropped"]
+    s, inj, frames = run(FaultConfig(drop_fraction=0.02))
+    rides_through(s)
+    dropped = inj["dropped"]
     assert dropped >= 8 and s["missed_feedback"] == dropped
-    held = held_commands(bus)
+    held = [c for c in cycles(frames) if not c.answered and c.command is not None and
+            c.command["Enable"] == 1]
     assert len(held) == dropped
     # Held means the previous set-point again, not zero: this motion never rests at 0 A.
-    assert all(cur == prev for cur, prev in held)
-    assert sum(abs(cur) > 0.05 for cur, _ in held) >= dropped - 1
+    assert all(c.command["Current"] == c.before["Current"] for c in held)
+    assert sum(abs(c.command["Current"]) > 0.05 for c in held) >= dropped - 1
 
 
 def test_small_delay_rides_through_large_delay_faults() -> None:

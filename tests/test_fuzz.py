@@ -11,7 +11,7 @@ import pytest
 import yaml
 from hypothesis import HealthCheck, example, given, settings
 
-from sarcd import config
+from sarcd import config, trajectory
 from sarcd.control.base import Reference
 from sarcd.daemon import Daemon, DaemonConfig
 from sarcd.protocol import FrameError, Protocol
@@ -81,8 +81,11 @@ def test_random_config_loads_or_names_the_error(tree: object) -> None:
     except ConfigError as exc:
         assert str(exc).startswith("fuzz.yaml")
         return
-    assert isinstance(cfg, DaemonConfig)
+    # What loads is usable: the law and the reference can be built and give numbers.
     assert cfg.sarc.K_T > 1 and cfg.loop.rate_hz > 0
+    assert all(map(math.isfinite, trajectory.make(cfg.trajectory)(1.0)))
+    ctrl = config.make_controller(cfg)
+    assert math.isfinite(ctrl.step(ctrl.initial(), 0.0, 0.0, 0.0, Reference(0.0, 0.0, 0.0)).current)
 
 
 @FAST
@@ -141,7 +144,7 @@ def test_non_finite_law_output_trips_a_fault_and_never_reaches_the_bus() -> None
     s = d.summary()
     # t = 0, 4 ms, ..., 0.8 s: the 201st cycle is the first poisoned one, and the last.
     assert rc == 1 and s["faults"] == {"NonFinite": 1} and s["cycles"] == 201
-    cmds = [v for _t, n, v in bus.frames("sarcd") if n == "CurrentCommand"]
+    cmds = [f.values for f in bus.frames("sarcd") if f.name == "CurrentCommand"]
     assert all(math.isfinite(c["Current"]) for c in cmds)
     enabled = [c for c in cmds if c["Enable"] == 1]
     assert len(enabled) == 200  # the poisoned cycle sent its zero, never its NaN

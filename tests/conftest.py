@@ -2,12 +2,24 @@
 
 from __future__ import annotations
 
+import logging
 from dataclasses import replace
 
 import pytest
 
 from sarcd import sim
 from sarcd.metrics import summary
+
+
+@pytest.fixture(autouse=True)
+def _root_logging_restored():
+    """A CLI's main() run in-process points the root logger at the test's captured stderr;
+    later tests would log into that closed stream ("I/O operation on closed file")."""
+    root = logging.getLogger()
+    handlers, level = root.handlers[:], root.level
+    yield
+    root.handlers[:] = handlers
+    root.setLevel(level)
 
 
 @pytest.fixture(scope="session")

@@ -25,12 +25,11 @@ from canopen.sdo import SdoAbortedError
 
 from drive_emulator.cia402_power import PowerMachine, PowerState
 from drive_emulator.plant import Plant, PlantParams  # moves to sarcd.plant.plant on `axes`
+from sarcd.link.cia402 import DEFAULT_EDS
 from sarcd.link.pdo_codec import MappingError, PdoCodec, entries_from_od
 from sarcd.schema import option
 
 log = logging.getLogger("drive-emulator.cia402")
-
-DEFAULT_EDS = Path(__file__).resolve().parent.parent / "dbc" / "cia402.eds"
 
 NMT_INITIALISING, NMT_STOPPED, NMT_OPERATIONAL, NMT_PRE_OPERATIONAL = 0x00, 0x04, 0x05, 0x7F
 CST = 10

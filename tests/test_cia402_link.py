@@ -1,0 +1,270 @@
+"""sarcd's cia402 link against the emulated drive, in one process over a python-can virtual bus.
+
+The closed loop here is a PD on position run by hand on the link's seam (start_cycle, collect,
+command); bring-up failures are provoked in the drive's object dictionary; drive-side faults
+(SYNC stopped, heartbeat lost, injected) must come back as Sample.fault with their EMCY named.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+import uuid
+from collections.abc import Callable, Iterator
+
+import can
+import pytest
+from canopen.sdo import SdoAbortedError
+
+from drive_emulator.cia402 import NMT_PRE_OPERATIONAL, Cia402Config, Cia402Drive, serve
+from drive_emulator.cia402_power import PowerState
+from sarcd.link.base import LinkError, Sample
+from sarcd.link.cia402 import Cia402Link, Cia402LinkConfig, interpolation_period
+
+PERIOD = 0.004  # 250 Hz: two threads of one process on a shared 2-core machine
+
+
+class Rig:
+    def __init__(self, link_cfg: Cia402LinkConfig, drive_cfg: Cia402Config,
+                 nodes: tuple[int, ...]) -> None:
+        self.channel = channel = f"cia402-link-{uuid.uuid4()}"
+        self.drive_bus = can.Bus(interface="virtual", channel=channel)
+        self.drives = [Cia402Drive(self.drive_bus, n, drive_cfg) for n in nodes]
+        self.link_bus = can.Bus(interface="virtual", channel=channel)
+        self.link = Cia402Link(self.link_bus, nodes, PERIOD, link_cfg)
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=serve, args=(self.drive_bus, self.drives,
+                                                           self.stop.is_set), daemon=True)
+
+    def start(self) -> Rig:
+        self.thread.start()
+        return self
+
+    def close(self) -> None:
+        self.stop.set()
+        if self.thread.is_alive():
+            self.thread.join(5.0)
+        self.drive_bus.shutdown()
+        self.link_bus.shutdown()
+
+    def cycles(self, n: int, law: Callable[[int, float, Sample], float] | None = None
+               ) -> list[dict[int, Sample]]:
+        """n cycles on absolute deadlines; law(node, t, sample) -> current (default 0 A)."""
+        out = []
+        t0 = time.monotonic()
+        for k in range(n):
+            start = t0 + k * PERIOD
+            self.link.start_cycle(k)
+            samples = self.link.collect(start + 0.7 * PERIOD)
+            for nid, s in samples.items():
+                self.link.command(nid, law(nid, k * PERIOD, s) if law else 0.0, True)
+            out.append(samples)
+            delay = start + PERIOD - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+        return out
+
+
+@pytest.fixture
+def make_rig() -> Iterator[Callable[..., Rig]]:
+    rigs: list[Rig] = []
+
+    def make(link_cfg: Cia402LinkConfig | None = None, drive_cfg: Cia402Config | None = None,
+             nodes: tuple[int, ...] = (1,), start: bool = True) -> Rig:
+        rig = Rig(link_cfg or Cia402LinkConfig(), drive_cfg or Cia402Config(), nodes)
+        rigs.append(rig)
+        return rig.start() if start else rig
+
+    yield make
+    for rig in rigs:
+        rig.link.disarm()
+        rig.close()
+
+
+def wait_until(pred: Callable[[], bool], timeout: float = 2.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while not pred():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.005)
+    return True
+
+
+def test_bring_up_configures_the_drive_and_a_pd_loop_tracks_over_two_nodes(make_rig) -> None:
+    rig = make_rig(nodes=(1, 2))
+    rig.link.arm(2.0)
+    for d in rig.drives:
+        assert d.power.state is PowerState.OPERATION_ENABLED
+        assert d.mode == 10 and d.nmt == 0x05
+        assert d._get(0x1006) == 4000 and (d._get(0x60C2, 1), d._get(0x60C2, 2)) == (4, -3)
+        assert d._get(0x1016, 1) == 127 << 16 | 300
+    assert rig.link.identity[1] == (0x00534152, 0x402)
+
+    targets = {1: 0.2, 2: -0.3}
+
+    def pd(nid: int, t: float, s: Sample) -> float:
+        return 100.0 * (targets[nid] - s.q) - 15.0 * s.qdot
+
+    hist = rig.cycles(300, pd)
+    last = {nid: next(h[nid] for h in reversed(hist) if nid in h) for nid in targets}
+    for nid, target in targets.items():
+        # Coulomb friction 1.5 A against Kp 100 A/rad leaves up to 15 mrad stuck.
+        assert abs(last[nid].q - target) < 0.03, (nid, last[nid])
+        assert last[nid].enabled and last[nid].fault is None
+        plant_q = rig.drives[nid - 1].plant.motor.q
+        assert abs(plant_q - target) < 0.03
+    fresh = sum(1 in h for h in hist)
+    assert fresh > 0 and rig.link.bad_frames["wrong_length"] == 0
+
+    rig.link.disarm()
+    for d in rig.drives:
+        assert wait_until(lambda d=d: d.nmt == NMT_PRE_OPERATIONAL)
+        assert d.power.state is PowerState.QUICK_STOP_ACTIVE and d.target == 0
+        assert d.output_current() == 0.0
+
+
+def test_disarm_with_disable_operation_leaves_switched_on(make_rig) -> None:
+    rig = make_rig(Cia402LinkConfig(stop="disable_operation"))
+    rig.link.arm(2.0)
+    rig.cycles(10, lambda n, t, s: 3.0)
+    rig.link.disarm()
+    d = rig.drives[0]
+    assert wait_until(lambda: d.nmt == NMT_PRE_OPERATIONAL)
+    assert d.power.state is PowerState.SWITCHED_ON and d.target == 0
+
+
+def test_the_command_acts_one_sync_later(make_rig) -> None:
+    rig = make_rig()
+    rig.link.arm(2.0)
+    d = rig.drives[0]
+    rig.cycles(3)
+    rig.link.command(1, 4.0, True)  # 4 A = 0.4 Nm = 2000 thousandths of 0.2 Nm
+    time.sleep(0.05)
+    assert d.target == 0  # held until the next SYNC
+    rig.link.start_cycle(0)
+    assert wait_until(lambda: d.target == 2000)
+
+
+def abort_on(index: int, code: int) -> Callable[..., None]:
+    def refuse(**write) -> None:
+        if write["index"] == index:
+            raise SdoAbortedError(code)
+    return refuse
+
+
+@pytest.mark.parametrize(("index", "code"), [(0x1006, 0x08000020), (0x6060, 0x06090030),
+                                             (0x1A00, 0x06040041)])
+def test_an_sdo_abort_stops_the_bring_up_naming_node_object_and_code(make_rig, index, code):
+    rig = make_rig()
+    rig.drives[0].node.add_write_callback(abort_on(index, code))
+    with pytest.raises(LinkError) as err:
+        rig.link.arm(2.0)
+    assert err.value.node == 1 and err.value.kind == "SdoAbort"
+    assert f"0x{index:04X}" in err.value.detail and f"0x{code:08X}" in err.value.detail
+    assert rig.drives[0].power.state is PowerState.SWITCH_ON_DISABLED  # never enabled
+
+
+def test_a_wrong_device_type_is_refused(make_rig) -> None:
+    rig = make_rig()
+    rig.drives[0].node.data_store[0x1000] = {0: (0x00020191).to_bytes(4, "little")}  # 401
+    with pytest.raises(LinkError) as err:
+        rig.link.arm(2.0)
+    assert (err.value.node, err.value.kind) == (1, "WrongDevice")
+    assert "0x00020191" in err.value.detail and "profile 401" in err.value.detail
+
+
+def test_a_mode_display_that_stays_is_a_refused_mode(make_rig, monkeypatch) -> None:
+    rig = make_rig()
+    d = rig.drives[0]
+    live = d._live
+    monkeypatch.setattr(d, "_live", lambda index: 0 if index == 0x6061 else live(index))
+    with pytest.raises(LinkError) as err:
+        rig.link.arm(2.0)
+    assert (err.value.node, err.value.kind) == (1, "ModeRefused")
+    assert "0x6061" in err.value.detail and "is 0" in err.value.detail
+
+
+def test_no_drive_no_boot_up(make_rig) -> None:
+    rig = make_rig(start=False)
+    t0 = time.monotonic()
+    with pytest.raises(LinkError) as err:
+        rig.link.arm(0.4)
+    assert (err.value.node, err.value.kind) == (1, "NoBootUp")
+    assert time.monotonic() - t0 >= 0.4  # it waited its timeout before giving up
+
+
+def test_a_drive_left_in_fault_is_reset_during_bring_up(make_rig) -> None:
+    rig = make_rig()
+    d = rig.drives[0]
+    assert wait_until(lambda: d.nmt == NMT_PRE_OPERATIONAL)
+    d.inject_fault(0x5530)
+    assert wait_until(lambda: d.power.state is PowerState.FAULT)
+    rig.link.arm(2.0)
+    assert d.power.state is PowerState.OPERATION_ENABLED
+    assert d.power.transitions[-5:] == [14, 15, 2, 3, 4]
+
+
+def last_fault(hist: list[dict[int, Sample]]) -> Sample:
+    faulted = [h[1] for h in hist if 1 in h and h[1].fault]
+    assert faulted, "no sample carried the fault"
+    return faulted[-1]
+
+
+def test_sync_stopped_trips_the_drive_and_the_sample_names_it(make_rig) -> None:
+    rig = make_rig(drive_cfg=Cia402Config(sync_timeout_ms=40.0))
+    rig.link.arm(2.0)
+    rig.cycles(20)
+    d = rig.drives[0]
+    assert d.power.output_on
+    assert wait_until(lambda: d.power.state is PowerState.FAULT)  # no SYNC for > 40 ms
+    s = last_fault(rig.cycles(5))
+    assert s.fault[0] == "DriveFault" and "EMCY 0x8700" in s.fault[1]
+    assert not s.enabled and d.output_current() == 0.0
+
+
+def test_heartbeat_lost_trips_the_drive(make_rig, monkeypatch) -> None:
+    rig = make_rig(Cia402LinkConfig(consumer_ms=100))
+    rig.link.arm(2.0)
+    rig.cycles(5)
+    assert rig.drives[0]._t_master is not None  # the consumer is armed
+    monkeypatch.setattr(rig.link, "_send_heartbeat", lambda now: None)  # master "killed"
+    hist = rig.cycles(100)  # SYNC keeps coming: only the heartbeat is missing
+    s = last_fault(hist)
+    assert s.fault[0] == "DriveFault" and "EMCY 0x8130" in s.fault[1]
+    assert rig.drives[0].emcy_sent == [0x8130]
+
+
+@pytest.mark.parametrize(("code", "kind"), [(0x2310, "DriveFault"), (0x7305, "EncoderError")])
+def test_an_injected_drive_fault_reaches_the_sample(make_rig, code, kind) -> None:
+    rig = make_rig()
+    rig.link.arm(2.0)
+    rig.cycles(5, lambda n, t, s: 2.0)
+    rig.drives[0].inject_fault(code)
+    s = last_fault(rig.cycles(20, lambda n, t, s: 2.0))
+    assert s.fault[0] == kind and f"EMCY 0x{code:04X}" in s.fault[1]
+    assert "FAULT" in s.fault[1] and not s.enabled
+
+
+def test_another_sync_producer_is_a_conflict(make_rig) -> None:
+    rig = make_rig()
+    rig.link.arm(2.0)
+    rig.cycles(3)
+    rogue = can.Bus(interface="virtual", channel=rig.channel)
+    try:
+        rogue.send(can.Message(arbitration_id=0x080, data=b"", is_extended_id=False))
+        with pytest.raises(LinkError) as err:
+            rig.cycles(3)
+        assert err.value.kind == "ControllerConflict" and err.value.node is None
+    finally:
+        rogue.shutdown()
+
+
+def test_frames_and_interpolation_period() -> None:
+    assert interpolation_period(0.001) == (1, -3)
+    assert interpolation_period(0.004) == (4, -3)
+    assert interpolation_period(0.0005) == (5, -4)
+    link = Cia402Link(can.Bus(interface="virtual", channel=f"f-{uuid.uuid4()}"), (1, 3), 0.001)
+    ids = {f.can_id: f for f in link.frames()}
+    assert ids[0x080].per_cycle == 1.0 and ids[0x203].dlc == 4 and ids[0x183].dlc == 6
+    assert ids[0x283].dlc == 6 and ids[0x77F].rx is False and ids[0x703].rate_hz == 10.0
+    link.bus.shutdown()

@@ -220,7 +220,8 @@ class Cia402Drive:
             raise SdoAbortedError(ABORT_VALUE_RANGE)  # RTR-only types are not supported
         elif 0x1600 <= index <= 0x17FF or 0x1A00 <= index <= 0x1BFF:
             self._check_mapping(index, subindex, value)
-        self._dirty = True
+        # A parameter the cycle caches: re-read them all (which restarts the PDO timers).
+        self._dirty = self._dirty or index not in (0x6040, 0x6060, 0x6071, 0x2001)
 
     def _check_mapping(self, index: int, subindex: int, value: int) -> None:
         """Refuse a write that would leave an active mapping unusable (CiA 301 aborts)."""

@@ -1,5 +1,6 @@
 """dbc/cia402.dbc agrees with dbc/cia402.eds: the PDO frames' IDs, lengths and signal layouts are
-the EDS default COB-IDs and mappings of node 1, and cantools decodes the frames as python-canopen builds them."""
+the EDS default COB-IDs and mappings of node 1, and cantools decodes the frames python-canopen
+builds."""
 
 from __future__ import annotations
 

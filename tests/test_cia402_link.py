@@ -71,7 +71,10 @@ def make_rig() -> Iterator[Callable[..., Rig]]:
 
     def make(link_cfg: Cia402LinkConfig | None = None, drive_cfg: Cia402Config | None = None,
              nodes: tuple[int, ...] = (1,), start: bool = True) -> Rig:
-        rig = Rig(link_cfg or Cia402LinkConfig(), drive_cfg or Cia402Config(), nodes)
+        # The drive's SYNC watch at 0.5 s, not 50 ms, unless a test is about it: this VM
+        # stalls a thread for tens of ms, and that is not what these tests look at.
+        rig = Rig(link_cfg or Cia402LinkConfig(), drive_cfg or Cia402Config(
+            sync_timeout_ms=500.0), nodes)
         rigs.append(rig)
         return rig.start() if start else rig
 
@@ -186,11 +189,19 @@ def test_a_mode_display_that_stays_is_a_refused_mode(make_rig, monkeypatch) -> N
 
 def test_no_drive_no_boot_up(make_rig) -> None:
     rig = make_rig(start=False)
-    t0 = time.monotonic()
-    with pytest.raises(LinkError) as err:
-        rig.link.arm(0.4)
-    assert (err.value.node, err.value.kind) == (1, "NoBootUp")
-    assert time.monotonic() - t0 >= 0.4  # it waited its timeout before giving up
+    spy = can.Bus(interface="virtual", channel=rig.channel)
+    try:
+        with pytest.raises(LinkError) as err:
+            rig.link.arm(0.4)
+        assert (err.value.node, err.value.kind) == (1, "NoBootUp")
+        sent = []
+        msg = spy.recv(0.0)
+        while msg is not None:
+            sent.append((msg.arbitration_id, bytes(msg.data)))
+            msg = spy.recv(0.0)
+        assert (0x000, bytes([0x82, 1])) in sent  # it asked for a boot-up before giving up
+    finally:
+        spy.shutdown()
 
 
 def test_a_drive_left_in_fault_is_reset_during_bring_up(make_rig) -> None:

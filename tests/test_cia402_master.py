@@ -18,7 +18,7 @@ import canopen
 import pytest
 from canopen.profiles.p402 import BaseNode402
 
-from drive_emulator.cia402 import DEFAULT_EDS, Cia402Drive
+from drive_emulator.cia402 import DEFAULT_EDS, Cia402Config, Cia402Drive
 
 SYNC_S = 0.005
 
@@ -30,7 +30,9 @@ def rig() -> Iterator[tuple[BaseNode402, canopen.Network, Cia402Drive]]:
     network.connect(interface="virtual", channel=channel)
     node = BaseNode402(1, str(DEFAULT_EDS))
     network.add_node(node)
-    drive = Cia402Drive(can.Bus(interface="virtual", channel=channel), 1)
+    # SYNC watch at 0.5 s: python-can's periodic SYNC thread may stall for tens of ms here.
+    drive = Cia402Drive(can.Bus(interface="virtual", channel=channel), 1,
+                        Cia402Config(sync_timeout_ms=500.0))
     stop = threading.Event()
     thread = threading.Thread(target=drive.run, args=(stop.is_set,), daemon=True)
     thread.start()

@@ -1,0 +1,150 @@
+"""The paper's scenario over the `cia402` profile: two processes, udp_multicast in a private
+network namespace, until the daemon is wired to the link (issue 13's seam).
+
+    sudo python bench/cia402_pair.py [--rate 1000] [--duration 10] [--nodes 1] [--json FILE]
+
+The master process runs the SARC law of config/paper.yaml on Cia402Link's seam (SYNC, TPDOs,
+law, RPDO) on absolute deadlines (sarcd.loop.Deadlines); the drive process serves the emulated
+CiA 402 drives with the paper's plant. Missed feedback holds the last command, as sarcd does. It
+prints the RMS error over [T/2, T] next to `sarc-sim` sampled with and without the one-cycle
+command delay (bench/cia402_delay.py), with the loop's own counts (cycles, overruns, skipped
+slots, missed samples), and writes JSON (default bench/results/cia402_pair.json).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from bench.cia402_delay import run as sim_run
+from drive_emulator.cia402 import Cia402Config, Cia402Drive, serve
+from sarcd import config, rig, sim, trajectory
+from sarcd.bus import open_bus
+from sarcd.config import BusConfig
+from sarcd.link.base import LinkError
+from sarcd.link.cia402 import Cia402Link
+from sarcd.loop import Deadlines
+from sarcd.rt import freeze_heap
+
+BUS = BusConfig(interface="udp_multicast", channel=rig.UDP_GROUP)
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def drive_role(nodes: int, duration: float) -> int:
+    paper = sim.load_scenario("paper")
+    bus = open_bus(BUS)
+    # 100 ms SYNC watch: this VM stalls a process for up to 35 ms (README "Buses").
+    cfg = Cia402Config(plant=paper.plant, sync_timeout_ms=100.0)
+    drives = [Cia402Drive(bus, n, cfg) for n in range(1, nodes + 1)]
+    stop_at = time.monotonic() + duration
+    stopping = []
+    signal.signal(signal.SIGTERM, lambda *_: stopping.append(1))
+    try:
+        serve(bus, drives, lambda: bool(stopping) or time.monotonic() > stop_at)
+    finally:
+        bus.shutdown()
+    return 0
+
+
+def master_role(rate: float, duration: float, nodes: int) -> dict:
+    paper = sim.load_scenario("paper")
+    period = 1.0 / rate
+    bus = open_bus(BUS)
+    link = Cia402Link(bus, range(1, nodes + 1), period)
+    ctrl = config.make_controller(paper)
+    ref_of = trajectory.make(paper.trajectory)
+    states = {n: ctrl.initial() for n in link.nodes}
+    errors: dict[int, list[float]] = {n: [] for n in link.nodes}
+    missed, fault = 0, None
+    sched = Deadlines(period)
+    try:
+        link.arm(5.0)
+        freeze_heap()
+        sched.start()
+        while sched.k * period <= duration:
+            sched.wait()
+            t = sched.k * period
+            link.start_cycle(sched.k)
+            samples = link.collect(sched.due() + 0.7 * period)
+            missed += len(link.nodes) - len(samples)
+            for n, s in samples.items():
+                if s.fault:
+                    fault = s.fault
+                    break
+                out = ctrl.step(states[n], t, s.q, s.qdot, ref_of(t))
+                states[n] = out.state
+                link.command(n, out.current, True)
+                if t >= duration / 2:
+                    errors[n].append(out.e)
+            if fault:
+                break
+            sched.finish()
+    except LinkError as exc:
+        fault = (exc.kind, str(exc))
+    finally:
+        link.disarm()
+        bus.shutdown()
+    rms = {n: math.sqrt(sum(e * e for e in es) / len(es)) if es else math.nan
+           for n, es in errors.items()}
+    return {"rate_hz": rate, "duration_s": duration, "nodes": nodes, "cycles": sched.k,
+            "overruns": sched.overruns, "skipped_slots": sched.skipped, "missed_samples": missed,
+            "fault": fault, "rms_error_half": rms, "bad_frames": dict(link.bad_frames),
+            "wake_lateness_us": sched.lateness.summary(), "jitter_us": sched.jitter.summary()}
+
+
+def inside(args: argparse.Namespace) -> int:
+    rig.prepare_private_namespace()
+    drive = subprocess.Popen([sys.executable, "-m", "bench.cia402_pair", "--role", "drive",
+                              "--nodes", str(args.nodes), "--duration",
+                              str(args.duration + 10)], cwd=ROOT)
+    try:
+        time.sleep(1.0)  # the drive boots (its boot-up may be missed: the heartbeat follows)
+        out = master_role(args.rate, args.duration, args.nodes)
+    finally:
+        drive.send_signal(signal.SIGTERM)
+        drive.wait(10)
+    scn = replace(sim.load_scenario("paper"), control_rate_hz=args.rate, duration=args.duration)
+    out["sim_rms_error_half"] = {"no_delay": sim_run(scn, 0, True)["rms_error_half"],
+                                 "one_cycle_delay": sim_run(scn, 1, True)["rms_error_half"]}
+    ref = out["sim_rms_error_half"]
+    for n, r in out["rms_error_half"].items():
+        print(f"node {n}: RMS e [T/2,T] {r:.3e} rad = x{r / ref['one_cycle_delay']:.2f} the sim "
+              f"with the delay, x{r / ref['no_delay']:.2f} without")
+    print(f"cycles {out['cycles']} overruns {out['overruns']} skipped {out['skipped_slots']} "
+          f"missed samples {out['missed_samples']} fault {out['fault']}")
+    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.json).write_text(json.dumps(out, indent=2, default=str) + "\n")
+    print(f"wrote {args.json}")
+    return 0 if out["fault"] is None else 1
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rate", type=float, default=1000.0)
+    ap.add_argument("--duration", type=float, default=10.0)
+    ap.add_argument("--nodes", type=int, default=1)
+    ap.add_argument("--json", default=str(ROOT / "bench" / "results" / "cia402_pair.json"))
+    ap.add_argument("--role", choices=("outside", "inside", "drive"), default="outside")
+    args = ap.parse_args()
+    if args.role == "drive":
+        return drive_role(args.nodes, args.duration)
+    if args.role == "inside":
+        return inside(args)
+    if not rig.can_netns():
+        print("needs root, unshare and ip for a private network namespace", file=sys.stderr)
+        return 2
+    argv = [sys.executable, "-m", "bench.cia402_pair", "--role", "inside", "--rate",
+            str(args.rate), "--duration", str(args.duration), "--nodes", str(args.nodes),
+            "--json", args.json]
+    return subprocess.run(rig.in_private_namespace(argv), cwd=ROOT).returncode
+
+
+if __name__ == "__main__":
+    sys.exit(main())

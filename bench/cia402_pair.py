@@ -37,11 +37,17 @@ BUS = BusConfig(interface="udp_multicast", channel=rig.UDP_GROUP)
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def drive_role(nodes: int, duration: float) -> int:
+def scenario(rate: float, duration: float, plant_rate: float) -> sim.Scenario:
     paper = sim.load_scenario("paper")
+    return replace(paper, control_rate_hz=rate, duration=duration,
+                   plant=replace(paper.plant, rate_hz=plant_rate))
+
+
+def drive_role(nodes: int, duration: float, plant_rate: float) -> int:
+    scn = scenario(1.0, duration, plant_rate)
     bus = open_bus(BUS)
     # 100 ms SYNC watch: this VM stalls a process for up to 35 ms (README "Buses").
-    cfg = Cia402Config(plant=paper.plant, sync_timeout_ms=100.0)
+    cfg = Cia402Config(plant=scn.plant, sync_timeout_ms=100.0)
     drives = [Cia402Drive(bus, n, cfg) for n in range(1, nodes + 1)]
     stop_at = time.monotonic() + duration
     stopping = []
@@ -103,14 +109,16 @@ def inside(args: argparse.Namespace) -> int:
     rig.prepare_private_namespace()
     drive = subprocess.Popen([sys.executable, "-m", "bench.cia402_pair", "--role", "drive",
                               "--nodes", str(args.nodes), "--duration",
-                              str(args.duration + 10)], cwd=ROOT)
+                              str(args.duration + 10), "--plant-rate", str(args.plant_rate)],
+                             cwd=ROOT)
     try:
         time.sleep(1.0)  # the drive boots (its boot-up may be missed: the heartbeat follows)
         out = master_role(args.rate, args.duration, args.nodes)
     finally:
         drive.send_signal(signal.SIGTERM)
         drive.wait(10)
-    scn = replace(sim.load_scenario("paper"), control_rate_hz=args.rate, duration=args.duration)
+    scn = scenario(args.rate, args.duration, args.plant_rate)
+    out["plant_rate_hz"] = args.plant_rate
     out["sim_rms_error_half"] = {"no_delay": sim_run(scn, 0, True)["rms_error_half"],
                                  "one_cycle_delay": sim_run(scn, 1, True)["rms_error_half"]}
     ref = out["sim_rms_error_half"]
@@ -130,11 +138,13 @@ def main() -> int:
     ap.add_argument("--rate", type=float, default=1000.0)
     ap.add_argument("--duration", type=float, default=10.0)
     ap.add_argument("--nodes", type=int, default=1)
+    ap.add_argument("--plant-rate", type=float, default=20000.0,
+                    help="plant integration rate (Hz); each node's plant runs in real time")
     ap.add_argument("--json", default=str(ROOT / "bench" / "results" / "cia402_pair.json"))
     ap.add_argument("--role", choices=("outside", "inside", "drive"), default="outside")
     args = ap.parse_args()
     if args.role == "drive":
-        return drive_role(args.nodes, args.duration)
+        return drive_role(args.nodes, args.duration, args.plant_rate)
     if args.role == "inside":
         return inside(args)
     if not rig.can_netns():
@@ -142,7 +152,7 @@ def main() -> int:
         return 2
     argv = [sys.executable, "-m", "bench.cia402_pair", "--role", "inside", "--rate",
             str(args.rate), "--duration", str(args.duration), "--nodes", str(args.nodes),
-            "--json", args.json]
+            "--plant-rate", str(args.plant_rate), "--json", args.json]
     return subprocess.run(rig.in_private_namespace(argv), cwd=ROOT).returncode
 
 

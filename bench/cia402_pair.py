@@ -47,8 +47,9 @@ def drive_role(nodes: int, duration: float, plant_rate: float) -> int:
     scn = scenario(1.0, duration, plant_rate)
     bus = open_bus(BUS)
     # 100 ms SYNC watch: this VM stalls a process for up to 35 ms (README "Buses").
-    cfg = Cia402Config(plant=scn.plant, sync_timeout_ms=100.0)
-    drives = [Cia402Drive(bus, n, cfg) for n in range(1, nodes + 1)]
+    cfg = Cia402Config(sync_timeout_ms=100.0)
+    drives = [Cia402Drive(bus, n, cfg, scn.plant) for n in range(1, nodes + 1)]
+    freeze_heap()
     stop_at = time.monotonic() + duration
     stopping = []
     signal.signal(signal.SIGTERM, lambda *_: stopping.append(1))

@@ -50,7 +50,8 @@ EVENT_TYPES = (254, 255)
 
 @dataclass(frozen=True)
 class Cia402Config:
-    plant: PlantParams = option(PlantParams(), doc="motor, friction, encoder")
+    """The drive's own parameters; the plant behind it is the emulator's ``plant:``."""
+
     torque_constant: float = option(0.1, unit="Nm/A", gt=0.0,
                                     doc="motor torque constant (0x2000): target torque to current")
     rated_torque: int = option(200, unit="mNm", ge=1, le=2**32 - 1,
@@ -89,7 +90,8 @@ class Cia402Drive:
     """One CiA 402 node. ``handle`` every frame and ``tick`` every few ms, or ``run``."""
 
     def __init__(self, bus: can.BusABC, node_id: int, cfg: Cia402Config | None = None,
-                 eds: Path = DEFAULT_EDS, clock: Callable[[], float] = time.monotonic) -> None:
+                 plant: PlantParams | None = None, eds: Path = DEFAULT_EDS,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         if not 1 <= node_id <= 127:
             raise ValueError(f"node id {node_id} outside 1..127")
         self.bus, self.id, self.cfg, self.clock = bus, node_id, cfg or Cia402Config(), clock
@@ -100,7 +102,8 @@ class Cia402Drive:
         self.node.add_write_callback(self._on_sdo_write)
         self.node.add_read_callback(self._on_sdo_read)
         self.node.sdo.network = self.node.emcy.network = _Tx(self._send)
-        self.plant = Plant(self.cfg.plant)
+        self.plant = Plant(plant or PlantParams())
+        self.encoder = self.plant.p.encoder
         self.counts: Counter[str] = Counter()
         self.emcy_sent: list[int] = []
         self.nmt = NMT_INITIALISING
@@ -125,7 +128,7 @@ class Cia402Drive:
         for index, sub, value in ((0x6076, 0, self.cfg.rated_torque),
                                   (0x6072, 0, self.cfg.max_torque),
                                   (0x2000, 0, round(self.cfg.torque_constant * 1e6)),
-                                  (0x608F, 1, self.cfg.plant.encoder.counts_per_rev)):
+                                  (0x608F, 1, self.encoder.counts_per_rev)):
             self._store(index, sub, value)
         self._reset_communication()
 
@@ -383,7 +386,7 @@ class Cia402Drive:
         self._t_plant = now
 
     def _velocity_counts(self) -> int:
-        v = self.plant.feedback().velocity / self.cfg.plant.encoder.rad_per_count
+        v = self.plant.feedback().velocity / self.encoder.rad_per_count
         return max(-2**31, min(2**31 - 1, round(v)))
 
     def _torque_actual(self) -> int:

@@ -73,7 +73,9 @@ def make_rig() -> Iterator[Callable[..., Rig]]:
              nodes: tuple[int, ...] = (1,), start: bool = True) -> Rig:
         # The drive's SYNC watch at 0.5 s, not 50 ms, unless a test is about it: this VM
         # stalls a thread for tens of ms, and that is not what these tests look at.
-        rig = Rig(link_cfg or Cia402LinkConfig(), drive_cfg or Cia402Config(
+        # SDO answers get 1 s, not python-canopen's 0.3 s: the drive is a thread of this
+        # process, and other processes load the machine.
+        rig = Rig(link_cfg or Cia402LinkConfig(sdo_timeout=1.0), drive_cfg or Cia402Config(
             sync_timeout_ms=500.0), nodes)
         rigs.append(rig)
         return rig.start() if start else rig
@@ -127,7 +129,7 @@ def test_bring_up_configures_the_drive_and_a_pd_loop_tracks_over_two_nodes(make_
 
 
 def test_disarm_with_disable_operation_leaves_switched_on(make_rig) -> None:
-    rig = make_rig(Cia402LinkConfig(stop="disable_operation"))
+    rig = make_rig(Cia402LinkConfig(stop="disable_operation", sdo_timeout=1.0))
     rig.link.arm(2.0)
     rig.cycles(10, lambda n, t, s: 3.0)
     rig.link.disarm()
@@ -234,7 +236,7 @@ def test_sync_stopped_trips_the_drive_and_the_sample_names_it(make_rig) -> None:
 
 
 def test_heartbeat_lost_trips_the_drive(make_rig, monkeypatch) -> None:
-    rig = make_rig(Cia402LinkConfig(consumer_ms=100))
+    rig = make_rig(Cia402LinkConfig(consumer_ms=100, sdo_timeout=1.0))
     rig.link.arm(2.0)
     rig.cycles(5)
     assert rig.drives[0]._t_master is not None  # the consumer is armed

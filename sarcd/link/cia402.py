@@ -253,9 +253,10 @@ class Cia402Link(Link):
             self._write(nid, mapping, 0, len(words))
             self._write(nid, com, 1, cob)
         self._write(nid, 0x6060, 0, CST)
-        self._expect(nid, lambda: self._read(nid, 0x6061) == CST,
-                     lambda: LinkError(nid, "ModeRefused", "0x6061 modes of operation display "
-                                       f"is {self._read(nid, 0x6061)} after 0x6060 = {CST}"))
+        mode = self._poll(lambda: self._read(nid, 0x6061), lambda m: m == CST)
+        if mode != CST:
+            raise LinkError(nid, "ModeRefused", f"0x6061 modes of operation display is {mode} "
+                                                f"after 0x6060 = {CST}")
         self._write(nid, 0x1006, 0, round(self.period * 1e6))
         mantissa, exponent = interpolation_period(self.period)
         self._write(nid, 0x60C2, 1, mantissa)
@@ -275,28 +276,28 @@ class Cia402Link(Link):
         log.info("node %d: operation enabled in CST (vendor 0x%08X product 0x%08X)", nid,
                  *self.identity[nid])
 
-    def _expect(self, nid: int, ok: Callable[[], bool], error: Callable[[], LinkError]) -> None:
+    def _poll(self, read: Callable[[], int], ok: Callable[[int], bool]) -> int:
+        """Read until ``ok`` or ``state_timeout``; returns the last value read."""
         deadline = self.clock() + self.cfg.state_timeout
-        while not ok():
-            if self.clock() > deadline:
-                raise error()
+        value = read()
+        while not ok(value) and self.clock() < deadline:
             time.sleep(0.002)
+            value = read()
+        return value
 
     def _step(self, nid: int, cw: int, state: str | None) -> None:
         self._write(nid, 0x6040, 0, cw)
         if state is None:
             return
-
-        def refused() -> LinkError:
-            sw = self._read(nid, 0x6041)
-            detail = f"controlword 0x{cw:04X}: statusword 0x{sw:04X} ({state_name(sw)}), " \
-                     f"expected {state}"
-            if sw & SW_FAULT:
-                return LinkError(nid, "DriveFault", f"{detail}; 0x603F error code "
-                                                    f"{emcy_text(self._read(nid, 0x603F))}")
-            return LinkError(nid, "StateRefused", detail)
-
-        self._expect(nid, lambda: state_name(self._read(nid, 0x6041)) == state, refused)
+        sw = self._poll(lambda: self._read(nid, 0x6041), lambda v: state_name(v) == state)
+        if state_name(sw) == state:
+            return
+        detail = f"controlword 0x{cw:04X}: statusword 0x{sw:04X} ({state_name(sw)}), " \
+                 f"expected {state}"
+        if sw & SW_FAULT:
+            raise LinkError(nid, "DriveFault", f"{detail}; 0x603F error code "
+                                               f"{emcy_text(self._read(nid, 0x603F))}")
+        raise LinkError(nid, "StateRefused", detail)
 
     # -- the cycle ------------------------------------------------------------------------
     def start_cycle(self, k: int) -> None:

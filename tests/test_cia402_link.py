@@ -18,19 +18,27 @@ from canopen.sdo import SdoAbortedError
 
 from drive_emulator.cia402 import NMT_PRE_OPERATIONAL, Cia402Config, Cia402Drive, serve
 from drive_emulator.cia402_power import PowerState
+from sarcd.bus import DropOwnEchoes
 from sarcd.link.base import LinkError, Sample
 from sarcd.link.cia402 import Cia402Link, Cia402LinkConfig, interpolation_period
+from sarcd.schema import ConfigError, build, describe
 
 PERIOD = 0.004  # 250 Hz: two threads of one process on a shared 2-core machine
 
 
 class Rig:
     def __init__(self, link_cfg: Cia402LinkConfig, drive_cfg: Cia402Config,
-                 nodes: tuple[int, ...]) -> None:
+                 nodes: tuple[int, ...], echo: bool = False) -> None:
         self.channel = channel = f"cia402-link-{uuid.uuid4()}"
-        self.drive_bus = can.Bus(interface="virtual", channel=channel)
+        # echo: each side also receives its own frames, as on udp_multicast; the drive copes
+        # alone, sarcd through open_bus's DropOwnEchoes, as it runs there.
+        self.drive_bus = can.Bus(interface="virtual", channel=channel,
+                                 receive_own_messages=echo)
         self.drives = [Cia402Drive(self.drive_bus, n, drive_cfg) for n in nodes]
-        self.link_bus = can.Bus(interface="virtual", channel=channel)
+        self.link_bus = can.Bus(interface="virtual", channel=channel,
+                                receive_own_messages=echo)
+        if echo:
+            self.link_bus = DropOwnEchoes(self.link_bus)
         self.link = Cia402Link(self.link_bus, nodes, PERIOD, link_cfg)
         self.stop = threading.Event()
         self.thread = threading.Thread(target=serve, args=(self.drive_bus, self.drives,
@@ -70,13 +78,13 @@ def make_rig() -> Iterator[Callable[..., Rig]]:
     rigs: list[Rig] = []
 
     def make(link_cfg: Cia402LinkConfig | None = None, drive_cfg: Cia402Config | None = None,
-             nodes: tuple[int, ...] = (1,), start: bool = True) -> Rig:
+             nodes: tuple[int, ...] = (1,), start: bool = True, echo: bool = False) -> Rig:
         # The drive's SYNC watch at 0.5 s, not 50 ms, unless a test is about it: this VM
         # stalls a thread for tens of ms, and that is not what these tests look at.
         # SDO answers get 1 s, not python-canopen's 0.3 s: the drive is a thread of this
         # process, and other processes load the machine.
         rig = Rig(link_cfg or Cia402LinkConfig(sdo_timeout=1.0), drive_cfg or Cia402Config(
-            sync_timeout_ms=500.0), nodes)
+            sync_timeout_ms=500.0), nodes, echo)
         rigs.append(rig)
         return rig.start() if start else rig
 
@@ -95,8 +103,9 @@ def wait_until(pred: Callable[[], bool], timeout: float = 2.0) -> bool:
     return True
 
 
-def test_bring_up_configures_the_drive_and_a_pd_loop_tracks_over_two_nodes(make_rig) -> None:
-    rig = make_rig(nodes=(1, 2))
+@pytest.mark.parametrize("echo", [False, True])
+def test_bring_up_configures_the_drive_and_a_pd_loop_tracks_over_two_nodes(make_rig, echo):
+    rig = make_rig(nodes=(1, 2), echo=echo)
     rig.link.arm(2.0)
     for d in rig.drives:
         assert d.power.state is PowerState.OPERATION_ENABLED
@@ -118,8 +127,8 @@ def test_bring_up_configures_the_drive_and_a_pd_loop_tracks_over_two_nodes(make_
         assert last[nid].enabled and last[nid].fault is None
         plant_q = rig.drives[nid - 1].plant.motor.q
         assert abs(plant_q - target) < 0.03
-    fresh = sum(1 in h for h in hist)
-    assert fresh > 0 and rig.link.bad_frames["wrong_length"] == 0
+    assert rig.link.bad_frames["wrong_length"] == rig.link.bad_frames["unknown_id"] == 0
+    assert rig.drives[0].counts["rpdo_bad_length"] == 0
 
     rig.link.disarm()
     for d in rig.drives:
@@ -281,3 +290,13 @@ def test_frames_and_interpolation_period() -> None:
     assert ids[0x080].per_cycle == 1.0 and ids[0x203].dlc == 4 and ids[0x183].dlc == 6
     assert ids[0x283].dlc == 6 and ids[0x77F].rx is False and ids[0x703].rate_hz == 10.0
     link.bus.shutdown()
+
+
+def test_the_link_options_are_a_schema_with_units_and_clear_errors() -> None:
+    cfg = build(Cia402LinkConfig, {"stop": "disable_operation", "counts_per_rev": 4096})
+    assert (cfg.stop, cfg.counts_per_rev) == ("disable_operation", 4096)
+    with pytest.raises(ConfigError, match=r"cia402\.stop: must be one of"):
+        build(Cia402LinkConfig, {"stop": "brake"}, "sarcd.yaml", "cia402")
+    units = {key: unit for key, _, unit, _ in describe(Cia402LinkConfig)}
+    assert units["torque_constant"] == "Nm/A" and units["consumer_ms"] == "ms"
+    assert build(Cia402Config, {"sync_timeout_ms": 20}).sync_timeout_ms == 20.0

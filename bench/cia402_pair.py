@@ -2,6 +2,7 @@
 network namespace, until the daemon is wired to the link (issue 13's seam).
 
     sudo python bench/cia402_pair.py [--rate 1000] [--duration 10] [--nodes 1] [--json FILE]
+        [--plant-rate HZ] [--interface socketcan --channel vcan0]
 
 The master process runs the SARC law of config/paper.yaml on Cia402Link's seam (SYNC, TPDOs,
 law, RPDO) on absolute deadlines (sarcd.loop.Deadlines); the drive process serves the emulated
@@ -33,7 +34,6 @@ from sarcd.link.cia402 import Cia402Link
 from sarcd.loop import Deadlines
 from sarcd.rt import freeze_heap
 
-BUS = BusConfig(interface="udp_multicast", channel=rig.UDP_GROUP)
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -43,9 +43,9 @@ def scenario(rate: float, duration: float, plant_rate: float) -> sim.Scenario:
                    plant=replace(paper.plant, rate_hz=plant_rate))
 
 
-def drive_role(nodes: int, duration: float, plant_rate: float) -> int:
+def drive_role(bus_cfg: BusConfig, nodes: int, duration: float, plant_rate: float) -> int:
     scn = scenario(1.0, duration, plant_rate)
-    bus = open_bus(BUS)
+    bus = open_bus(bus_cfg)
     # 100 ms SYNC watch: this VM stalls a process for up to 35 ms (README "Buses").
     cfg = Cia402Config(sync_timeout_ms=100.0)
     drives = [Cia402Drive(bus, n, cfg, scn.plant) for n in range(1, nodes + 1)]
@@ -60,10 +60,10 @@ def drive_role(nodes: int, duration: float, plant_rate: float) -> int:
     return 0
 
 
-def master_role(rate: float, duration: float, nodes: int) -> dict:
+def master_role(bus_cfg: BusConfig, rate: float, duration: float, nodes: int) -> dict:
     paper = sim.load_scenario("paper")
     period = 1.0 / rate
-    bus = open_bus(BUS)
+    bus = open_bus(bus_cfg)
     link = Cia402Link(bus, range(1, nodes + 1), period)
     ctrl = config.make_controller(paper)
     ref_of = trajectory.make(paper.trajectory)
@@ -106,15 +106,16 @@ def master_role(rate: float, duration: float, nodes: int) -> dict:
             "wake_lateness_us": sched.lateness.summary(), "jitter_us": sched.jitter.summary()}
 
 
-def inside(args: argparse.Namespace) -> int:
-    rig.prepare_private_namespace()
+def inside(args: argparse.Namespace, bus_cfg: BusConfig) -> int:
+    if bus_cfg.interface == "udp_multicast":
+        rig.prepare_private_namespace()
     drive = subprocess.Popen([sys.executable, "-m", "bench.cia402_pair", "--role", "drive",
-                              "--nodes", str(args.nodes), "--duration",
+                              *bus_args(bus_cfg), "--nodes", str(args.nodes), "--duration",
                               str(args.duration + 10), "--plant-rate", str(args.plant_rate)],
                              cwd=ROOT)
     try:
         time.sleep(1.0)  # the drive boots (its boot-up may be missed: the heartbeat follows)
-        out = master_role(args.rate, args.duration, args.nodes)
+        out = master_role(bus_cfg, args.rate, args.duration, args.nodes)
     finally:
         drive.send_signal(signal.SIGTERM)
         drive.wait(10)
@@ -134,6 +135,10 @@ def inside(args: argparse.Namespace) -> int:
     return 0 if out["fault"] is None else 1
 
 
+def bus_args(bus_cfg: BusConfig) -> list[str]:
+    return ["--interface", bus_cfg.interface, "--channel", bus_cfg.channel]
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rate", type=float, default=1000.0)
@@ -142,16 +147,22 @@ def main() -> int:
     ap.add_argument("--plant-rate", type=float, default=20000.0,
                     help="plant integration rate (Hz); each node's plant runs in real time")
     ap.add_argument("--json", default=str(ROOT / "bench" / "results" / "cia402_pair.json"))
+    ap.add_argument("--interface", default="udp_multicast",
+                    help="python-can interface; udp_multicast runs in a private netns, "
+                         "socketcan (e.g. vcan0 in the CI guest) as it is")
+    ap.add_argument("--channel", default=rig.UDP_GROUP)
     ap.add_argument("--role", choices=("outside", "inside", "drive"), default="outside")
     args = ap.parse_args()
+    bus_cfg = BusConfig(interface=args.interface, channel=args.channel)
     if args.role == "drive":
-        return drive_role(args.nodes, args.duration, args.plant_rate)
-    if args.role == "inside":
-        return inside(args)
+        return drive_role(bus_cfg, args.nodes, args.duration, args.plant_rate)
+    if args.role == "inside" or args.interface != "udp_multicast":
+        return inside(args, bus_cfg)
     if not rig.can_netns():
         print("needs root, unshare and ip for a private network namespace", file=sys.stderr)
         return 2
-    argv = [sys.executable, "-m", "bench.cia402_pair", "--role", "inside", "--rate",
+    argv = [sys.executable, "-m", "bench.cia402_pair", "--role", "inside", *bus_args(bus_cfg),
+            "--rate",
             str(args.rate), "--duration", str(args.duration), "--nodes", str(args.nodes),
             "--plant-rate", str(args.plant_rate), "--json", args.json]
     return subprocess.run(rig.in_private_namespace(argv), cwd=ROOT).returncode

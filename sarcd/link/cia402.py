@@ -7,6 +7,10 @@ and the SDO abort code. The cycle is ours, on the daemon's thread: SYNC, then TP
 position) and TPDO2 (velocity, torque) of every node, then RPDO1 (controlword, target torque),
 which the drive applies at the next SYNC. The PDO layouts are the ones ``arm`` writes, encoded by
 ``pdo_codec`` (proved byte-identical to python-canopen's PDO encoding).
+
+On a bus that hands a sender its own frames back (udp_multicast), the bus must come from
+``sarcd.bus.open_bus``, whose DropOwnEchoes removes them: our own SYNC or RPDO would otherwise
+be taken for another master's (ControllerConflict).
 """
 
 from __future__ import annotations

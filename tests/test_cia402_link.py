@@ -24,6 +24,9 @@ from sarcd.link.cia402 import Cia402Link, Cia402LinkConfig, interpolation_period
 from sarcd.schema import ConfigError, build, describe
 
 PERIOD = 0.004  # 250 Hz: two threads of one process on a shared 2-core machine
+# Generous waits: the drive is a thread of this process, and other processes load the machine
+# (load average 9 on 2 cores has starved a thread here for over a second).
+SDO_S, ARM_S = 2.0, 5.0
 
 
 class Rig:
@@ -81,9 +84,7 @@ def make_rig() -> Iterator[Callable[..., Rig]]:
              nodes: tuple[int, ...] = (1,), start: bool = True, echo: bool = False) -> Rig:
         # The drive's SYNC watch at 0.5 s, not 50 ms, unless a test is about it: this VM
         # stalls a thread for tens of ms, and that is not what these tests look at.
-        # SDO answers get 1 s, not python-canopen's 0.3 s: the drive is a thread of this
-        # process, and other processes load the machine.
-        rig = Rig(link_cfg or Cia402LinkConfig(sdo_timeout=1.0), drive_cfg or Cia402Config(
+        rig = Rig(link_cfg or Cia402LinkConfig(sdo_timeout=SDO_S), drive_cfg or Cia402Config(
             sync_timeout_ms=500.0), nodes, echo)
         rigs.append(rig)
         return rig.start() if start else rig
@@ -106,7 +107,7 @@ def wait_until(pred: Callable[[], bool], timeout: float = 2.0) -> bool:
 @pytest.mark.parametrize("echo", [False, True])
 def test_bring_up_configures_the_drive_and_a_pd_loop_tracks_over_two_nodes(make_rig, echo):
     rig = make_rig(nodes=(1, 2), echo=echo)
-    rig.link.arm(2.0)
+    rig.link.arm(ARM_S)
     for d in rig.drives:
         assert d.power.state is PowerState.OPERATION_ENABLED
         assert d.mode == 10 and d.nmt == 0x05
@@ -119,7 +120,14 @@ def test_bring_up_configures_the_drive_and_a_pd_loop_tracks_over_two_nodes(make_
     def pd(nid: int, t: float, s: Sample) -> float:
         return 100.0 * (targets[nid] - s.q) - 15.0 * s.qdot
 
-    hist = rig.cycles(300, pd)
+    # Until 1.5 s of plant time and 250 samples per node have passed: what the drive and the
+    # link did, however long the machine took for it.
+    hist: list[dict[int, Sample]] = []
+    deadline = time.monotonic() + 60.0
+    while min(sum(nid in h for h in hist) for nid in targets) < 250 or \
+            min(d.plant.time for d in rig.drives) < 1.5:
+        assert time.monotonic() < deadline, "the loop made no progress in 60 s"
+        hist += rig.cycles(50, pd)
     last = {nid: next(h[nid] for h in reversed(hist) if nid in h) for nid in targets}
     for nid, target in targets.items():
         # Coulomb friction 1.5 A against Kp 100 A/rad leaves up to 15 mrad stuck.
@@ -138,8 +146,8 @@ def test_bring_up_configures_the_drive_and_a_pd_loop_tracks_over_two_nodes(make_
 
 
 def test_disarm_with_disable_operation_leaves_switched_on(make_rig) -> None:
-    rig = make_rig(Cia402LinkConfig(stop="disable_operation", sdo_timeout=1.0))
-    rig.link.arm(2.0)
+    rig = make_rig(Cia402LinkConfig(stop="disable_operation", sdo_timeout=SDO_S))
+    rig.link.arm(ARM_S)
     rig.cycles(10, lambda n, t, s: 3.0)
     rig.link.disarm()
     d = rig.drives[0]
@@ -149,7 +157,7 @@ def test_disarm_with_disable_operation_leaves_switched_on(make_rig) -> None:
 
 def test_the_command_acts_one_sync_later(make_rig) -> None:
     rig = make_rig()
-    rig.link.arm(2.0)
+    rig.link.arm(ARM_S)
     d = rig.drives[0]
     rig.cycles(3)
     rig.link.command(1, 4.0, True)  # 4 A = 0.4 Nm = 2000 thousandths of 0.2 Nm
@@ -172,7 +180,7 @@ def test_an_sdo_abort_stops_the_bring_up_naming_node_object_and_code(make_rig, i
     rig = make_rig()
     rig.drives[0].node.add_write_callback(abort_on(index, code))
     with pytest.raises(LinkError) as err:
-        rig.link.arm(2.0)
+        rig.link.arm(ARM_S)
     assert err.value.node == 1 and err.value.kind == "SdoAbort"
     assert f"0x{index:04X}" in err.value.detail and f"0x{code:08X}" in err.value.detail
     assert rig.drives[0].power.state is PowerState.SWITCH_ON_DISABLED  # never enabled
@@ -182,7 +190,7 @@ def test_a_wrong_device_type_is_refused(make_rig) -> None:
     rig = make_rig()
     rig.drives[0].node.data_store[0x1000] = {0: (0x00020191).to_bytes(4, "little")}  # 401
     with pytest.raises(LinkError) as err:
-        rig.link.arm(2.0)
+        rig.link.arm(ARM_S)
     assert (err.value.node, err.value.kind) == (1, "WrongDevice")
     assert "0x00020191" in err.value.detail and "profile 401" in err.value.detail
 
@@ -193,7 +201,7 @@ def test_a_mode_display_that_stays_is_a_refused_mode(make_rig, monkeypatch) -> N
     live = d._live
     monkeypatch.setattr(d, "_live", lambda index: 0 if index == 0x6061 else live(index))
     with pytest.raises(LinkError) as err:
-        rig.link.arm(2.0)
+        rig.link.arm(ARM_S)
     assert (err.value.node, err.value.kind) == (1, "ModeRefused")
     assert "0x6061" in err.value.detail and "is 0" in err.value.detail
 
@@ -221,7 +229,7 @@ def test_a_drive_left_in_fault_is_reset_during_bring_up(make_rig) -> None:
     assert wait_until(lambda: d.nmt == NMT_PRE_OPERATIONAL)
     d.inject_fault(0x5530)
     assert wait_until(lambda: d.power.state is PowerState.FAULT)
-    rig.link.arm(2.0)
+    rig.link.arm(ARM_S)
     assert d.power.state is PowerState.OPERATION_ENABLED
     assert d.power.transitions[-5:] == [14, 15, 2, 3, 4]
 
@@ -234,7 +242,7 @@ def last_fault(hist: list[dict[int, Sample]]) -> Sample:
 
 def test_sync_stopped_trips_the_drive_and_the_sample_names_it(make_rig) -> None:
     rig = make_rig(drive_cfg=Cia402Config(sync_timeout_ms=40.0))
-    rig.link.arm(2.0)
+    rig.link.arm(ARM_S)
     rig.cycles(20)
     d = rig.drives[0]
     assert d.power.output_on
@@ -245,8 +253,8 @@ def test_sync_stopped_trips_the_drive_and_the_sample_names_it(make_rig) -> None:
 
 
 def test_heartbeat_lost_trips_the_drive(make_rig, monkeypatch) -> None:
-    rig = make_rig(Cia402LinkConfig(consumer_ms=100, sdo_timeout=1.0))
-    rig.link.arm(2.0)
+    rig = make_rig(Cia402LinkConfig(consumer_ms=100, sdo_timeout=SDO_S))
+    rig.link.arm(ARM_S)
     rig.cycles(5)
     assert rig.drives[0]._t_master is not None  # the consumer is armed
     monkeypatch.setattr(rig.link, "_send_heartbeat", lambda now: None)  # master "killed"
@@ -259,7 +267,7 @@ def test_heartbeat_lost_trips_the_drive(make_rig, monkeypatch) -> None:
 @pytest.mark.parametrize(("code", "kind"), [(0x2310, "DriveFault"), (0x7305, "EncoderError")])
 def test_an_injected_drive_fault_reaches_the_sample(make_rig, code, kind) -> None:
     rig = make_rig()
-    rig.link.arm(2.0)
+    rig.link.arm(ARM_S)
     rig.cycles(5, lambda n, t, s: 2.0)
     rig.drives[0].inject_fault(code)
     s = last_fault(rig.cycles(20, lambda n, t, s: 2.0))
@@ -269,7 +277,7 @@ def test_an_injected_drive_fault_reaches_the_sample(make_rig, code, kind) -> Non
 
 def test_another_sync_producer_is_a_conflict(make_rig) -> None:
     rig = make_rig()
-    rig.link.arm(2.0)
+    rig.link.arm(ARM_S)
     rig.cycles(3)
     rogue = can.Bus(interface="virtual", channel=rig.channel)
     try:

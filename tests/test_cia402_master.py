@@ -29,6 +29,11 @@ def rig() -> Iterator[tuple[BaseNode402, canopen.Network, Cia402Drive]]:
     network = canopen.Network()
     network.connect(interface="virtual", channel=channel)
     node = BaseNode402(1, str(DEFAULT_EDS))
+    # python-canopen's waits (0.2-0.8 s) stretched: the drive is a thread of this process on a
+    # loaded machine. They bound how long a step may take, not what the step must show.
+    node.TIMEOUT_CHECK_TPDO = node.TIMEOUT_SWITCH_OP_MODE = 2.0
+    node.TIMEOUT_SWITCH_STATE_SINGLE, node.TIMEOUT_SWITCH_STATE_FINAL = 2.0, 10.0
+    node.sdo.RESPONSE_TIMEOUT = 2.0
     network.add_node(node)
     # SYNC watch at 0.5 s: python-can's periodic SYNC thread may stall for tens of ms here.
     drive = Cia402Drive(can.Bus(interface="virtual", channel=channel), 1,
@@ -75,11 +80,14 @@ def test_basenode402_drives_it_to_cst_moves_it_and_resets_a_fault(rig) -> None:
     wait_tpdo(node, 1)
     q0 = node.tpdo[1]["Position actual value"].raw
     node.rpdo[1]["Target torque"].raw = 5000  # 5x rated = 1 Nm = 10 A through 0.1 Nm/A
-    time.sleep(0.3)
-    wait_tpdo(node, 2)
-    moved = node.tpdo[1]["Position actual value"].raw - q0
     # 10 A against 1.5 A Coulomb friction and B + k_vis = 17.5 A s/rad: about 0.5 rad/s, so
-    # 0.3 s of it is hundreds of counts (16384/rev); the velocity reads positive.
+    # hundreds of counts (16384/rev) in a fraction of a second; the velocity reads positive.
+    deadline = time.monotonic() + 10.0
+    moved = 0
+    while moved <= 200 and time.monotonic() < deadline:
+        wait_tpdo(node, 1, cycles=1)
+        moved = node.tpdo[1]["Position actual value"].raw - q0
+    wait_tpdo(node, 2)
     assert moved > 200
     assert node.tpdo[2]["Velocity actual value"].raw > 0
     assert node.tpdo[2]["Torque actual value"].raw == 5000

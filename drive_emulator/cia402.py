@@ -42,7 +42,7 @@ EMCY_SYNC = 0x8700  # sync controller: no SYNC within the timeout while enabled
 ERROR_REGISTER_GENERIC, ERROR_REGISTER_CURRENT, ERROR_REGISTER_COMMUNICATION = 0x01, 0x02, 0x10
 
 ABORT_VALUE_RANGE = 0x06090030
-ABORT_DEVICE_STATE = 0x08000022
+ABORT_VALUE_TOO_LOW = 0x06090032
 
 SYNC_TYPES = range(0, 241)  # 0 acyclic synchronous, 1..240 every n-th SYNC
 EVENT_TYPES = (254, 255)
@@ -218,6 +218,8 @@ class Cia402Drive:
             self.target = value
         elif index == 0x2001 and value:
             self.trip(value)
+        elif index in (0x2000, 0x6076) and value == 0:
+            raise SdoAbortedError(ABORT_VALUE_TOO_LOW)  # the torque <-> current conversion
         elif (0x1400 <= index <= 0x15FF or 0x1800 <= index <= 0x19FF) and subindex == 2 and \
                 value not in SYNC_TYPES and value not in EVENT_TYPES:
             raise SdoAbortedError(ABORT_VALUE_RANGE)  # RTR-only types are not supported

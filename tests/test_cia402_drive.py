@@ -181,6 +181,7 @@ def test_sdo_expedited_upload_and_download_frames(bench) -> None:
     (struct.pack("<BHBI", 0x23, 0x1A00, 1, 0x10000020), 0x06040041),  # not PDO-mappable
     (struct.pack("<BHBI", 0x2F, 0x1A00, 0, 9), 0x06040042),  # more than 8 entries
     (struct.pack("<BHBI", 0x2F, 0x1800, 2, 252), 0x06090030),  # RTR-only type
+    (struct.pack("<BHBI", 0x23, 0x2000, 0, 0), 0x06090032),  # a zero torque constant
 ])
 def test_sdo_aborts(bench, frame: bytes, code: int) -> None:
     b = bench()

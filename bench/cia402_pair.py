@@ -30,7 +30,7 @@ from sarcd import config, rig, sim, trajectory
 from sarcd.bus import open_bus
 from sarcd.config import BusConfig
 from sarcd.link.base import LinkError
-from sarcd.link.cia402 import Cia402Link
+from sarcd.link.cia402 import Cia402Link, Cia402LinkConfig
 from sarcd.loop import Deadlines
 from sarcd.rt import freeze_heap
 
@@ -43,11 +43,11 @@ def scenario(rate: float, duration: float, plant_rate: float) -> sim.Scenario:
                    plant=replace(paper.plant, rate_hz=plant_rate))
 
 
-def drive_role(bus_cfg: BusConfig, nodes: int, duration: float, plant_rate: float) -> int:
+def drive_role(bus_cfg: BusConfig, nodes: int, duration: float, plant_rate: float,
+               sync_timeout_ms: float) -> int:
     scn = scenario(1.0, duration, plant_rate)
     bus = open_bus(bus_cfg)
-    # 100 ms SYNC watch: this VM stalls a process for up to 35 ms (README "Buses").
-    cfg = Cia402Config(sync_timeout_ms=100.0)
+    cfg = Cia402Config(sync_timeout_ms=sync_timeout_ms)
     drives = [Cia402Drive(bus, n, cfg, scn.plant) for n in range(1, nodes + 1)]
     freeze_heap()
     stop_at = time.monotonic() + duration
@@ -60,11 +60,13 @@ def drive_role(bus_cfg: BusConfig, nodes: int, duration: float, plant_rate: floa
     return 0
 
 
-def master_role(bus_cfg: BusConfig, rate: float, duration: float, nodes: int) -> dict:
+def master_role(bus_cfg: BusConfig, args: argparse.Namespace) -> dict:
+    rate, duration, nodes = args.rate, args.duration, args.nodes
     paper = sim.load_scenario("paper")
     period = 1.0 / rate
     bus = open_bus(bus_cfg)
-    link = Cia402Link(bus, range(1, nodes + 1), period)
+    link = Cia402Link(bus, range(1, nodes + 1), period,
+                      Cia402LinkConfig(sdo_timeout=args.sdo_timeout))
     ctrl = config.make_controller(paper)
     ref_of = trajectory.make(paper.trajectory)
     states = {n: ctrl.initial() for n in link.nodes}
@@ -72,7 +74,7 @@ def master_role(bus_cfg: BusConfig, rate: float, duration: float, nodes: int) ->
     missed, fault = 0, None
     sched = Deadlines(period)
     try:
-        link.arm(5.0)
+        link.arm(args.arm_timeout)
         freeze_heap()
         sched.start()
         while sched.k * period <= duration:
@@ -111,11 +113,12 @@ def inside(args: argparse.Namespace, bus_cfg: BusConfig) -> int:
         rig.prepare_private_namespace()
     drive = subprocess.Popen([sys.executable, "-m", "bench.cia402_pair", "--role", "drive",
                               *bus_args(bus_cfg), "--nodes", str(args.nodes), "--duration",
-                              str(args.duration + 10), "--plant-rate", str(args.plant_rate)],
-                             cwd=ROOT)
+                              str(args.duration + 10 + args.arm_timeout), "--plant-rate",
+                              str(args.plant_rate), "--sync-timeout-ms",
+                              str(args.sync_timeout_ms)], cwd=ROOT)
     try:
         time.sleep(1.0)  # the drive boots (its boot-up may be missed: the heartbeat follows)
-        out = master_role(bus_cfg, args.rate, args.duration, args.nodes)
+        out = master_role(bus_cfg, args)
     finally:
         drive.send_signal(signal.SIGTERM)
         drive.wait(10)
@@ -147,6 +150,11 @@ def main() -> int:
     ap.add_argument("--plant-rate", type=float, default=20000.0,
                     help="plant integration rate (Hz); each node's plant runs in real time")
     ap.add_argument("--json", default=str(ROOT / "bench" / "results" / "cia402_pair.json"))
+    ap.add_argument("--sync-timeout-ms", type=float, default=100.0,
+                    help="the drives' SYNC watch (100 ms: this VM stalls a process for up "
+                         "to 35 ms, README 'Buses')")
+    ap.add_argument("--arm-timeout", type=float, default=5.0, help="bring-up wait per node (s)")
+    ap.add_argument("--sdo-timeout", type=float, default=0.3, help="SDO response timeout (s)")
     ap.add_argument("--interface", default="udp_multicast",
                     help="python-can interface; udp_multicast runs in a private netns, "
                          "socketcan (e.g. vcan0 in the CI guest) as it is")
@@ -155,7 +163,8 @@ def main() -> int:
     args = ap.parse_args()
     bus_cfg = BusConfig(interface=args.interface, channel=args.channel)
     if args.role == "drive":
-        return drive_role(bus_cfg, args.nodes, args.duration, args.plant_rate)
+        return drive_role(bus_cfg, args.nodes, args.duration, args.plant_rate,
+                          args.sync_timeout_ms)
     if args.role == "inside" or args.interface != "udp_multicast":
         return inside(args, bus_cfg)
     if not rig.can_netns():
@@ -164,7 +173,9 @@ def main() -> int:
     argv = [sys.executable, "-m", "bench.cia402_pair", "--role", "inside", *bus_args(bus_cfg),
             "--rate",
             str(args.rate), "--duration", str(args.duration), "--nodes", str(args.nodes),
-            "--plant-rate", str(args.plant_rate), "--json", args.json]
+            "--plant-rate", str(args.plant_rate), "--sync-timeout-ms", str(args.sync_timeout_ms),
+            "--arm-timeout", str(args.arm_timeout), "--sdo-timeout", str(args.sdo_timeout),
+            "--json", args.json]
     return subprocess.run(rig.in_private_namespace(argv), cwd=ROOT).returncode
 
 

@@ -7,9 +7,11 @@ command); bring-up failures are provoked in the drive's object dictionary; drive
 
 from __future__ import annotations
 
+import copy
 import threading
 import time
 import uuid
+from collections import deque
 from collections.abc import Callable, Iterator
 
 import can
@@ -29,6 +31,30 @@ PERIOD = 0.004  # 250 Hz: two threads of one process on a shared 2-core machine
 SDO_S, ARM_S = 2.0, 5.0
 
 
+class Echoing(can.BusABC):
+    """A virtual bus that hands each frame back to its sender as udp_multicast does: with the
+    sender's ``channel`` tag intact (python-can's own receive_own_messages replaces it), which
+    is what DropOwnEchoes tells its own frames by."""
+
+    def __init__(self, channel: str) -> None:
+        self.inner = can.Bus(interface="virtual", channel=channel)
+        self.own: deque[can.Message] = deque()
+        super().__init__(channel=channel)
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.inner.send(msg, timeout)
+        self.own.append(copy.copy(msg))
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        if self.own:
+            return self.own.popleft(), False
+        return self.inner.recv(timeout), False
+
+    def shutdown(self) -> None:
+        super().shutdown()
+        self.inner.shutdown()
+
+
 class Rig:
     def __init__(self, link_cfg: Cia402LinkConfig, drive_cfg: Cia402Config,
                  nodes: tuple[int, ...], echo: bool = False) -> None:
@@ -38,10 +64,8 @@ class Rig:
         self.drive_bus = can.Bus(interface="virtual", channel=channel,
                                  receive_own_messages=echo)
         self.drives = [Cia402Drive(self.drive_bus, n, drive_cfg) for n in nodes]
-        self.link_bus = can.Bus(interface="virtual", channel=channel,
-                                receive_own_messages=echo)
-        if echo:
-            self.link_bus = DropOwnEchoes(self.link_bus)
+        self.link_bus = DropOwnEchoes(Echoing(channel)) if echo else \
+            can.Bus(interface="virtual", channel=channel)
         self.link = Cia402Link(self.link_bus, nodes, PERIOD, link_cfg)
         self.stop = threading.Event()
         self.thread = threading.Thread(target=serve, args=(self.drive_bus, self.drives,

@@ -26,7 +26,7 @@ def odrives(channel: str, nodes: Sequence[int] = (0,),
             cfg: ODriveConfig | None = None) -> Iterator[dict[int, ODriveAxis]]:
     cfg = cfg or ODriveConfig()
     buses = [can.Bus(interface="virtual", channel=channel) for _ in nodes]
-    axes = {n: ODriveAxis(b, n, cfg) for n, b in zip(nodes, buses)}
+    axes = {n: ODriveAxis(b, n, cfg) for n, b in zip(nodes, buses, strict=True)}
     stop = threading.Event()
     threads = [threading.Thread(target=a.run, args=(stop.is_set,), daemon=True)
                for a in axes.values()]

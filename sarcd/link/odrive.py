@@ -1,0 +1,275 @@
+"""The ``odrive`` profile: sarcd's link to ODrives over CAN Simple (firmware 0.6), in torque mode.
+
+There is no Sync and no counter echo. A host samples an ODrive one of two ways, both here:
+
+- ``streamed``: each drive sends Get_Encoder_Estimates every ``encoder_ms`` on its own clock;
+  a cycle takes the newest estimate not yet used, if it arrived no earlier than one stream
+  period before the cycle started (so a loop locked to the stream gets every one, and a stale
+  one is never reused);
+- ``rtr``: each cycle sends an RTR on Get_Encoder_Estimates per node; only an answer received
+  after the cycle started counts.
+
+Freshness is judged from arrival time: the receive queue is drained at the cycle start, so what
+is read afterwards arrived afterwards. Units convert here: rev -> rad, and torque = torque
+constant x the law's current. Every Set_Input_Torque also feeds the drive's watchdog.
+
+Frames a host sends (Set_*, Estop, Clear_Errors, RTR requests) are ignored on receive: they are
+our own echoes on udp_multicast, or another host's. Frames of nodes not ours are ignored.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import can
+
+from sarcd.link.base import FrameSpec, Link, LinkError, Sample
+from sarcd.odrive_protocol import odrive_protocol
+from sarcd.schema import option
+
+log = logging.getLogger("sarcd.link.odrive")
+
+TURN = 2.0 * math.pi
+IDLE, CLOSED_LOOP_CONTROL = 1, 8
+TORQUE_CONTROL, PASSTHROUGH = 1, 1
+_FEED_PERIOD = 0.02  # s between zero-torque frames while bring-up waits (feeds the watchdog)
+
+
+@dataclass(frozen=True)
+class ODriveLinkConfig:
+    sampling: str = option("streamed", choices=("streamed", "rtr"),
+                           doc="streamed: the drives send estimates on their own clock; "
+                               "rtr: sarcd requests them every cycle")
+    torque_constant: float = option(0.04, unit="Nm/A", gt=0.0,
+                                    doc="motor.config.torque_constant of the drives: "
+                                        "Set_Input_Torque = this x the law's current")
+    encoder_ms: float = option(1.0, unit="ms", ge=1.0, le=1000.0,
+                               doc="the drives' encoder_msg_rate_ms (streamed sampling), "
+                                   "for freshness and the bus-load check")
+    heartbeat_ms: float = option(100.0, unit="ms", ge=1.0, le=10_000.0,
+                                 doc="the drives' heartbeat_msg_rate_ms, for the bus-load check")
+    heartbeat_timeout: float = option(0.5, unit="s", gt=0.0, le=60.0,
+                                      doc="no heartbeat from an armed node for this long: "
+                                          "fault HeartbeatLost")
+
+    def __post_init__(self) -> None:
+        if self.heartbeat_timeout * 1e3 <= self.heartbeat_ms:
+            raise ValueError("heartbeat_timeout must exceed one heartbeat period "
+                             f"({self.heartbeat_ms} ms)")
+
+
+@dataclass
+class _Node:
+    """What the link last heard from one drive."""
+
+    hb_t: float | None = None  # arrival of the last heartbeat
+    error: int = 0
+    state: int = 0
+    result: int = 0
+    est: tuple[float, float, float] | None = None  # (pos rev, vel rev/s, arrival)
+    used: float | None = None  # arrival time of the estimate last handed to the law
+
+
+class ODriveLink(Link):
+    def __init__(self, bus: can.BusABC, nodes: Sequence[int], cfg: ODriveLinkConfig,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        super().__init__(nodes)
+        if len(set(self.nodes)) != len(self.nodes) or not self.nodes:
+            raise ValueError(f"ODrive nodes must be distinct and at least one: {self.nodes}")
+        self.bus = bus
+        self.cfg = cfg
+        self.clock = clock
+        self.proto = odrive_protocol()
+        self.ids = {n: {name: self.proto.frame_id(name, n) for name in self.proto.messages}
+                    for n in self.nodes}
+        self.state = {n: _Node() for n in self.nodes}
+        self.armed = False
+        self.t_cycle = 0.0
+        self.heartbeats = 0
+        self._hb = self.proto["Heartbeat"]
+        self._est = self.proto["Get_Encoder_Estimates"]
+        self._torque = self.proto["Set_Input_Torque"]
+        self._max_age = 0.0 if cfg.sampling == "rtr" else cfg.encoder_ms * 1e-3
+
+    # -- the seam ----------------------------------------------------------------------------
+    def frames(self) -> list[FrameSpec]:
+        out = []
+        for n in self.nodes:
+            ids = self.ids[n]
+            out.append(FrameSpec(ids["Set_Input_Torque"], 8, per_cycle=1.0, rx=False))
+            out.append(FrameSpec(ids["Heartbeat"], 8, rate_hz=1e3 / self.cfg.heartbeat_ms))
+            est = ids["Get_Encoder_Estimates"]
+            if self.cfg.sampling == "rtr":
+                # An RTR frame carries no data bytes on the wire, whatever its DLC says.
+                out.append(FrameSpec(est, 0, per_cycle=1.0, rx=False))
+                out.append(FrameSpec(est, 8, per_cycle=1.0))
+            else:
+                out.append(FrameSpec(est, 8, rate_hz=1e3 / self.cfg.encoder_ms))
+        return out
+
+    def arm(self, timeout: float) -> None:
+        deadline = self.clock() + timeout
+        while any(s.hb_t is None for s in self.state.values()):
+            if self.clock() >= deadline:
+                silent = [n for n, s in self.state.items() if s.hb_t is None]
+                raise LinkError(silent[0], "BringUp",
+                                f"no heartbeat within {timeout:g} s (silent nodes: "
+                                f"{', '.join(map(str, silent))})")
+            self._receive(min(0.01, max(0.0, deadline - self.clock())))
+        t_request = self.clock()
+        for n in self.nodes:
+            self._send(n, "Clear_Errors", {"Identify": 0})
+            self._send(n, "Set_Controller_Mode",
+                       {"Control_Mode": TORQUE_CONTROL, "Input_Mode": PASSTHROUGH})
+            self._send(n, "Set_Input_Torque", {"Input_Torque": 0.0})
+            self._send(n, "Set_Axis_State", {"Axis_Requested_State": CLOSED_LOOP_CONTROL})
+        next_feed = self.clock() + _FEED_PERIOD
+        while True:
+            pending = []
+            for n, s in self.state.items():
+                fresh = s.hb_t is not None and s.hb_t > t_request
+                if fresh and s.error:
+                    raise LinkError(n, "BringUp", f"axis error during bring-up: {self._why(n)}")
+                if not (fresh and s.state == CLOSED_LOOP_CONTROL):
+                    pending.append(n)
+            if not pending:
+                break
+            now = self.clock()
+            if now >= deadline:
+                n = pending[0]
+                raise LinkError(n, "BringUp", f"not in CLOSED_LOOP_CONTROL within "
+                                              f"{timeout:g} s: {self._why(n)}")
+            if now >= next_feed:
+                for m in self.nodes:
+                    self._send(m, "Set_Input_Torque", {"Input_Torque": 0.0})
+                next_feed = now + _FEED_PERIOD
+            self._receive(min(0.005, max(0.0, min(deadline, next_feed) - now)))
+        self.armed = True
+        log.info("ODrive nodes %s armed (TORQUE_CONTROL, PASSTHROUGH, %s sampling)",
+                 ", ".join(map(str, self.nodes)), self.cfg.sampling)
+
+    def start_cycle(self, k: int) -> None:
+        self._receive(0.0)  # everything that arrived before this cycle, with its arrival time
+        self.t_cycle = self.clock()
+        if self.cfg.sampling == "rtr":
+            for n in self.nodes:
+                self._request(n, "Get_Encoder_Estimates")
+
+    def collect(self, deadline: float) -> dict[int, Sample]:
+        out: dict[int, Sample] = {}
+        while True:
+            for n in self.nodes:
+                if n not in out and (sample := self._fresh(n)) is not None:
+                    out[n] = sample
+            now = self.clock()
+            if len(out) == len(self.nodes) or now >= deadline:
+                break
+            self._receive(deadline - now)
+        self._check_heartbeats(self.clock())
+        for n, sample in out.items():
+            self.state[n].used = sample.t_rx
+        return out
+
+    def command(self, node: int, current: float, enable: bool) -> None:
+        ok = enable and math.isfinite(current)  # a NaN never reaches the bus
+        torque = self.cfg.torque_constant * current if ok else 0.0
+        self._send(node, "Set_Input_Torque", {"Input_Torque": torque})
+
+    def disarm(self) -> None:
+        for n in self.nodes:
+            for name, values in (("Set_Input_Torque", {"Input_Torque": 0.0}),
+                                 ("Set_Axis_State", {"Axis_Requested_State": IDLE})):
+                try:
+                    self._send(n, name, values)
+                except Exception:  # disarm runs on every fault path: it must go on
+                    self.send_errors += 1
+                    log.exception("node %d: %s on disarm failed", n, name)
+        self.armed = False
+
+    # -- frames ------------------------------------------------------------------------------
+    def _fresh(self, n: int) -> Sample | None:
+        s = self.state[n]
+        if s.est is None:
+            return None
+        pos, vel, t_rx = s.est
+        if t_rx < self.t_cycle - self._max_age or (s.used is not None and t_rx <= s.used):
+            return None
+        enabled = s.state == CLOSED_LOOP_CONTROL and s.error == 0
+        fault = None
+        if self.armed and s.hb_t is not None and not enabled:
+            fault = ("DriveFault", self._why(n))
+        return Sample(q=pos * TURN, qdot=vel * TURN, t_rx=t_rx, enabled=enabled, fault=fault)
+
+    def _check_heartbeats(self, now: float) -> None:
+        if not self.armed:
+            return
+        for n, s in self.state.items():
+            if s.hb_t is None or now - s.hb_t > self.cfg.heartbeat_timeout:
+                age = "never" if s.hb_t is None else f"{(now - s.hb_t) * 1e3:.0f} ms ago"
+                raise LinkError(n, "HeartbeatLost", f"last heartbeat {age} (timeout "
+                                                    f"{self.cfg.heartbeat_timeout:g} s)")
+
+    def _why(self, n: int) -> str:
+        s = self.state[n]
+        return (f"state {self.proto.choice('Heartbeat', 'Axis_State', s.state)}, axis error "
+                f"{self.proto.error_names(s.error)}, procedure result "
+                f"{self.proto.choice('Heartbeat', 'Procedure_Result', s.result)}")
+
+    def _receive(self, timeout: float) -> None:
+        """Handle what arrives within ``timeout`` (at least what is queued already)."""
+        msg = self._recv(timeout)
+        while msg is not None:
+            self._handle(msg, self.clock())
+            msg = self._recv(0.0)
+
+    def _recv(self, timeout: float) -> can.Message | None:
+        try:
+            return self.bus.recv(timeout=timeout)
+        except can.CanError as exc:
+            raise LinkError(None, "BusError", str(exc)) from exc
+
+    def _handle(self, msg: can.Message, now: float) -> None:
+        if msg.is_remote_frame or msg.is_extended_id or msg.is_error_frame:
+            return
+        node, cmd = self.proto.split(msg.arbitration_id)
+        s = self.state.get(node)
+        if s is None:
+            return
+        if cmd == self._hb.cmd:
+            if len(msg.data) != self._hb.length:
+                self.bad_frames["wrong_length"] += 1
+                return
+            v = self._hb.decode(bytes(msg.data))
+            s.hb_t, s.error = now, int(v["Axis_Error"])
+            s.state, s.result = int(v["Axis_State"]), int(v["Procedure_Result"])
+            self.heartbeats += 1
+        elif cmd == self._est.cmd:
+            if len(msg.data) != self._est.length:
+                self.bad_frames["wrong_length"] += 1
+                return
+            v = self._est.decode(bytes(msg.data))
+            pos, vel = v["Pos_Estimate"], v["Vel_Estimate"]
+            if not (math.isfinite(pos) and math.isfinite(vel)):
+                self.bad_frames["non_finite"] += 1
+                return
+            s.est = (pos, vel, now)
+
+    def _send(self, node: int, name: str, values: dict[str, float]) -> None:
+        data = self.proto[name].encode(values)
+        self._put(can.Message(arbitration_id=self.ids[node][name], data=data,
+                              is_extended_id=False))
+
+    def _request(self, node: int, name: str) -> None:
+        self._put(can.Message(arbitration_id=self.ids[node][name], is_remote_frame=True,
+                              dlc=self.proto[name].length, is_extended_id=False))
+
+    def _put(self, msg: can.Message) -> None:
+        try:
+            self.bus.send(msg)
+        except can.CanError as exc:
+            self.send_errors += 1
+            log.debug("send failed: %s", exc)

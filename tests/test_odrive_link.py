@@ -1,0 +1,301 @@
+"""sarcd's ODrive link against the emulated ODrive, in one process on the virtual bus.
+
+The daemon is not involved: each test drives the seam by hand (start_cycle -> collect ->
+law -> command), as the daemon will, and asserts on what the drives did and said.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, replace
+
+import can
+import pytest
+
+from drive_emulator.odrive import ODriveAxis
+from drive_emulator.odrive_state import (
+    CLOSED_LOOP_CONTROL,
+    DRV_FAULT,
+    ESTOP_REQUESTED,
+    IDLE,
+    WATCHDOG_TIMER_EXPIRED,
+)
+from sarcd.link.base import LinkError, Sample
+from sarcd.link.odrive import ODriveLink, ODriveLinkConfig
+from sarcd.odrive_protocol import odrive_protocol
+from tests.harness import new_channel
+from tests.odrive_harness import odrive_config, odrives
+
+PROTO = odrive_protocol()
+MODES = ["streamed", "rtr"]
+
+
+def link_config(sampling: str, **kw: float) -> ODriveLinkConfig:
+    return replace(ODriveLinkConfig(), sampling=sampling, encoder_ms=2.0, heartbeat_ms=20.0,
+                   **kw)
+
+
+def drive_config(sampling: str, **kw: object):
+    # Streamed: 2 ms estimates; RTR: none unasked. Heartbeats at 20 ms keep the tests short.
+    return odrive_config(encoder_ms=2.0 if sampling == "streamed" else 0.0,
+                         heartbeat_ms=20.0, **kw)
+
+
+@dataclass
+class Run:
+    cycles: int = 0
+    misses: int = 0
+    samples: list[dict[int, Sample]] | None = None
+
+
+def pd_loop(link: ODriveLink, cycles: int, target: dict[int, float], period: float = 0.004,
+            command: bool = True, stop_on_fault: bool = False) -> Run:
+    """A PD position loop (200 A/rad, 20 A s/rad) on absolute deadlines, held on a miss."""
+    run = Run(samples=[])
+    current = dict.fromkeys(link.nodes, 0.0)
+    t_next = time.monotonic()
+    for k in range(cycles):
+        link.start_cycle(k)
+        got = link.collect(t_next + 0.7 * period)
+        run.cycles += 1
+        run.misses += len(link.nodes) - len(got)
+        run.samples.append(got)
+        for n, s in got.items():
+            current[n] = 200.0 * (target[n] - s.q) - 20.0 * s.qdot
+        if command:
+            for n in link.nodes:
+                link.command(n, current[n], True)
+        if stop_on_fault and any(s.fault for s in got.values()):
+            break
+        t_next += period
+        while (left := t_next - time.monotonic()) < 0:
+            t_next += period  # an overrun skips slots, never bursts
+        time.sleep(left)
+    return run
+
+
+@pytest.mark.parametrize("sampling", MODES)
+def test_bring_up_and_a_pd_loop_tracks_on_two_nodes(sampling):
+    ch = new_channel()
+    nodes = (0, 3)
+    with odrives(ch, nodes, drive_config(sampling)) as axes:
+        bus = can.Bus(interface="virtual", channel=ch)
+        link = ODriveLink(bus, nodes, link_config(sampling))
+        try:
+            assert {a.axis.state for a in axes.values()} == {IDLE}
+            link.arm(timeout=3.0)
+            assert {a.axis.state for a in axes.values()} == {CLOSED_LOOP_CONTROL}
+            run = pd_loop(link, 300, {0: 0.5, 3: -0.3})
+            link.disarm()
+            time.sleep(0.05)
+            states = {n: a.axis.state for n, a in axes.items()}
+            torque_frames = {n: a.counts["Set_Input_Torque"] for n, a in axes.items()}
+            rtr = {n: a.counts["rtr_Get_Encoder_Estimates"] for n, a in axes.items()}
+        finally:
+            bus.shutdown()
+    good = run.cycles * len(nodes) - run.misses
+    assert good >= run.cycles  # at least half the samples arrived, whatever the VM did
+    last = {n: [s[n].q for s in run.samples[-20:] if n in s] for n in nodes}
+    assert abs(sum(last[0]) / len(last[0]) - 0.5) < 0.02
+    assert abs(sum(last[3]) / len(last[3]) + 0.3) < 0.02
+    first = next(s for s in run.samples if 0 in s)[0]
+    assert abs(first.q) < 0.01 and first.enabled and first.fault is None
+    assert states == {0: IDLE, 3: IDLE}
+    for n in nodes:  # every cycle commanded, plus the bring-up's and the disarm's
+        assert torque_frames[n] >= run.cycles + 2
+        assert rtr[n] == (run.cycles if sampling == "rtr" else 0)
+
+
+def test_frames_count_streamed_estimates_and_heartbeats():
+    link = ODriveLink(can.Bus(interface="virtual", channel=new_channel()), (1, 2),
+                      replace(link_config("streamed"), encoder_ms=1.0, heartbeat_ms=100.0))
+    specs = link.frames()
+    est = [f for f in specs if f.can_id == 1 << 5 | 0x09]
+    assert [(f.dlc, f.rate_hz, f.per_cycle, f.rx) for f in est] == [(8, 1000.0, 0.0, True)]
+    hb = [f for f in specs if f.can_id == 2 << 5 | 0x01]
+    assert [(f.rate_hz, f.rx) for f in hb] == [(10.0, True)]
+    cmd = [f for f in specs if f.can_id == 2 << 5 | 0x0E]
+    assert [(f.per_cycle, f.rx) for f in cmd] == [(1.0, False)]
+    rtr = ODriveLink(link.bus, (1,), link_config("rtr")).frames()
+    assert sorted((f.dlc, f.per_cycle, f.rx) for f in rtr if f.can_id == 1 << 5 | 0x09) == \
+           [(0, 1.0, False), (8, 1.0, True)]
+    link.bus.shutdown()
+
+
+def test_bring_up_names_a_silent_node():
+    ch = new_channel()
+    with odrives(ch, (0,), drive_config("streamed")):
+        bus = can.Bus(interface="virtual", channel=ch)
+        link = ODriveLink(bus, (0, 5), link_config("streamed"))
+        try:
+            with pytest.raises(LinkError, match=r"node 5: no heartbeat within 0.3 s") as exc:
+                link.arm(timeout=0.3)
+        finally:
+            bus.shutdown()
+    assert (exc.value.node, exc.value.kind) == (5, "BringUp")
+
+
+def test_bring_up_timeout_names_state_and_errors_of_a_drive_that_ignores_the_request():
+    ch = new_channel()
+    with odrives(ch, (2,), drive_config("streamed")) as axes:
+        axes[2]._handlers["Set_Axis_State"] = lambda values: None
+        bus = can.Bus(interface="virtual", channel=ch)
+        link = ODriveLink(bus, (2,), link_config("streamed"))
+        try:
+            with pytest.raises(LinkError) as exc:
+                link.arm(timeout=0.4)
+        finally:
+            bus.shutdown()
+    assert exc.value.node == 2 and exc.value.kind == "BringUp"
+    assert "not in CLOSED_LOOP_CONTROL within 0.4 s: state IDLE, axis error NONE" in str(exc.value)
+
+
+def test_bring_up_fails_fast_on_an_axis_error_that_clear_errors_does_not_clear():
+    ch = new_channel()
+    with odrives(ch, (0,), drive_config("streamed")) as axes:
+        axes[0]._handlers["Clear_Errors"] = lambda values: None  # a fault that persists
+        axes[0].inject_error(DRV_FAULT)
+        time.sleep(0.05)
+        bus = can.Bus(interface="virtual", channel=ch)
+        link = ODriveLink(bus, (0,), link_config("streamed"))
+        t0 = time.monotonic()
+        try:
+            with pytest.raises(LinkError) as exc:
+                link.arm(timeout=10.0)
+        finally:
+            bus.shutdown()
+        refusals = axes[0].axis.refusals
+    assert time.monotonic() - t0 < 10.0
+    assert "state IDLE, axis error DRV_FAULT, procedure result DISARMED" in str(exc.value)
+    assert refusals == 1
+
+
+@contextmanager
+def _armed(ch: str, sampling: str, **drive: object) -> Iterator[tuple[ODriveLink, ODriveAxis]]:
+    """One armed node 0 and its link."""
+    with odrives(ch, (0,), drive_config(sampling, **drive)) as axes:
+        bus = can.Bus(interface="virtual", channel=ch)
+        link = ODriveLink(bus, (0,), link_config(sampling))
+        try:
+            link.arm(timeout=3.0)
+            yield link, axes[0]
+        finally:
+            link.disarm()
+            bus.shutdown()
+
+
+@pytest.mark.parametrize("sampling", MODES)
+def test_heartbeat_lost_is_a_link_error_naming_the_node(sampling):
+    with _armed(new_channel(), sampling) as (link, axis):
+        pd_loop(link, 20, {0: 0.0})
+        axis.silent.add("Heartbeat")
+        t0 = time.monotonic()
+        with pytest.raises(LinkError) as exc:
+            pd_loop(link, 10_000, {0: 0.0})
+        waited = time.monotonic() - t0
+    assert (exc.value.node, exc.value.kind) == (0, "HeartbeatLost")
+    assert waited >= link.cfg.heartbeat_timeout - link.cfg.heartbeat_ms * 1e-3
+    assert "timeout 0.5 s" in str(exc.value)
+
+
+@pytest.mark.parametrize("sampling", MODES)
+def test_estimates_stopped_are_misses_and_they_resume(sampling):
+    with _armed(new_channel(), sampling) as (link, axis):
+        before = pd_loop(link, 30, {0: 0.0})
+        axis.silent.add("Get_Encoder_Estimates")
+        time.sleep(0.01)  # let the last streamed one be used or age out
+        pd_loop(link, 1, {0: 0.0})
+        during = pd_loop(link, 30, {0: 0.0})
+        axis.silent.discard("Get_Encoder_Estimates")
+        after = pd_loop(link, 30, {0: 0.0})
+        withheld = axis.counts["withheld_Get_Encoder_Estimates"]
+    assert during.misses == during.cycles == 30
+    assert before.misses < before.cycles and after.misses < after.cycles
+    assert withheld >= (30 if sampling == "rtr" else 1)
+
+
+@pytest.mark.parametrize("sampling", MODES)
+def test_an_injected_axis_error_trips_the_fault_with_its_bits_named(sampling):
+    with _armed(new_channel(), sampling) as (link, axis):
+        pd_loop(link, 20, {0: 0.2})
+        axis.inject_error(DRV_FAULT)
+        run = pd_loop(link, 500, {0: 0.2}, stop_on_fault=True)
+        faulted = [s[0] for s in run.samples if 0 in s and s[0].fault]
+        iq = axis.axis.iq_setpoint(0.0)
+    assert faulted, "no sample carried the fault"
+    kind, detail = faulted[0].fault
+    assert kind == "DriveFault" and not faulted[0].enabled
+    assert detail == "state IDLE, axis error DRV_FAULT, procedure result DISARMED"
+    assert iq == 0.0
+
+
+def test_watchdog_expiry_when_commands_stop_disarms_with_its_bit():
+    with _armed(new_channel(), "streamed", enable_watchdog=True, watchdog_timeout=0.05) as (
+            link, axis):
+        armed = pd_loop(link, 50, {0: 0.1})
+        starved = pd_loop(link, 500, {0: 0.1}, command=False, stop_on_fault=True)
+        faults = [s[0].fault for s in starved.samples if 0 in s and s[0].fault]
+        disarm_reason = axis.axis.disarm_reason
+    assert not any(s[0].fault for s in armed.samples if 0 in s)
+    assert faults and "WATCHDOG_TIMER_EXPIRED" in faults[0][1]
+    assert disarm_reason == WATCHDOG_TIMER_EXPIRED
+
+
+def test_rtr_requests_feed_the_watchdog_as_the_firmware_does():
+    """Every frame to the axis feeds it: in RTR mode a host that stops commanding but keeps
+    requesting estimates is not caught by the drive (sarcd's own miss count must)."""
+    with _armed(new_channel(), "rtr", enable_watchdog=True, watchdog_timeout=0.05) as (
+            link, axis):
+        run = pd_loop(link, 100, {0: 0.0}, command=False)
+        state = axis.axis.state
+    assert state == CLOSED_LOOP_CONTROL
+    assert not any(s[0].fault for s in run.samples if 0 in s)
+
+
+@pytest.mark.parametrize("sampling", MODES)
+def test_estop_from_another_host_trips_the_fault(sampling):
+    ch = new_channel()
+    with _armed(ch, sampling) as (link, axis):
+        pd_loop(link, 20, {0: 0.1})
+        other = can.Bus(interface="virtual", channel=ch)
+        other.send(can.Message(arbitration_id=PROTO.frame_id("Estop", 0), data=b"",
+                               is_extended_id=False))
+        run = pd_loop(link, 500, {0: 0.1}, stop_on_fault=True)
+        other.shutdown()
+        faults = [s[0].fault for s in run.samples if 0 in s and s[0].fault]
+    assert faults and "ESTOP_REQUESTED" in faults[0][1]
+    assert axis.axis.disarm_reason == ESTOP_REQUESTED
+
+
+def test_disarm_sends_zero_torque_then_idle_and_never_raises():
+    ch = new_channel()
+    with _armed(ch, "streamed") as (link, _axis):
+        spy = can.Bus(interface="virtual", channel=ch)
+        link.command(0, 10.0, True)
+        link.disarm()
+        time.sleep(0.02)
+        sent = []
+        while (m := spy.recv(timeout=0)) is not None:
+            _node, cmd = PROTO.split(m.arbitration_id)
+            name = PROTO.by_cmd[cmd].name
+            if name in ("Set_Input_Torque", "Set_Axis_State"):
+                sent.append((name, PROTO[name].decode(bytes(m.data))))
+        spy.shutdown()
+        link.bus.shutdown()
+        link.disarm()  # on a dead bus: counted, not raised
+    assert sent == [("Set_Input_Torque", {"Input_Torque": pytest.approx(0.4)}),
+                    ("Set_Input_Torque", {"Input_Torque": 0.0}),
+                    ("Set_Axis_State", {"Axis_Requested_State": IDLE})]
+    assert link.send_errors >= 2
+
+
+def test_a_non_finite_current_sends_zero_torque():
+    ch = new_channel()
+    with _armed(ch, "streamed") as (link, axis):
+        link.command(0, math.nan, True)
+        time.sleep(0.02)
+        torque = axis.axis.input_torque
+    assert torque == 0.0

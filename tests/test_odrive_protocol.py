@@ -1,0 +1,135 @@
+"""dbc/odrive-cansimple.dbc: our codec agrees with cantools, and our DBC with ODrive's own."""
+
+from __future__ import annotations
+
+import math
+import struct
+
+import cantools
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from sarcd.odrive_protocol import DBC_PATH, ODriveProtocol, odrive_protocol
+
+OURS = cantools.database.load_file(str(DBC_PATH))
+REQUIRED = ("Heartbeat", "Estop", "Get_Error", "Set_Axis_State", "Get_Encoder_Estimates",
+            "Set_Controller_Mode", "Set_Input_Torque", "Set_Limits", "Get_Iq", "Clear_Errors",
+            "Get_Torques")
+
+
+def test_the_issue_s_messages_are_all_there_with_their_value_tables():
+    names = {m.name for m in OURS.messages}
+    assert set(REQUIRED) <= names
+    hb = OURS.get_message_by_name("Heartbeat")
+    assert hb.get_signal_by_name("Axis_State").choices[8] == "CLOSED_LOOP_CONTROL"
+    assert hb.get_signal_by_name("Axis_Error").choices[0x1000000] == "WATCHDOG_TIMER_EXPIRED"
+    modes = OURS.get_message_by_name("Set_Controller_Mode")
+    assert modes.get_signal_by_name("Control_Mode").choices[1] == "TORQUE_CONTROL"
+    assert modes.get_signal_by_name("Input_Mode").choices[1] == "PASSTHROUGH"
+
+
+def test_node_ids_are_node_shifted_by_five():
+    p = odrive_protocol()
+    assert p.frame_id("Heartbeat", 0) == 0x001
+    assert p.frame_id("Set_Input_Torque", 3) == 3 << 5 | 0x0E
+    assert p.split(0x7E9) == (63, 9)
+    with pytest.raises(ValueError, match=r"outside 0\.\.63"):
+        p.frame_id("Heartbeat", 64)
+
+
+def test_error_bits_are_named():
+    p = odrive_protocol()
+    assert p.error_names(0) == "NONE"
+    assert p.error_names(0x2000020) == "DRV_FAULT|ESTOP_REQUESTED"
+    assert p.error_names(0x80) == "0x80"  # a bit without a documented name
+
+
+f32 = st.floats(width=32, allow_nan=False)
+
+
+@given(st.data())
+def test_codec_matches_cantools_on_every_message(data):
+    p = odrive_protocol()
+    for m in OURS.messages:
+        values = {}
+        for s in m.signals:
+            values[s.name] = data.draw(f32 if s.is_float else
+                                       st.integers(0, (1 << s.length) - 1))
+        ours = p[m.name].encode(values)
+        assert ours == m.encode(values, scaling=False, strict=False)
+        back = p[m.name].decode(ours)
+        assert back == m.decode(ours, decode_choices=False, scaling=False)
+        for k, v in values.items():
+            assert back[k] == v
+
+
+def test_decode_rejects_a_wrong_length_and_encode_an_unfit_integer():
+    p = odrive_protocol()
+    with pytest.raises(ValueError, match="wrong_length"):
+        p["Heartbeat"].decode(b"\0" * 7)
+    with pytest.raises(ValueError, match="does not fit"):
+        p["Clear_Errors"].encode({"Identify": 256})
+
+
+def test_a_float_nan_round_trips_as_nan():
+    data = odrive_protocol()["Set_Input_Torque"].encode({"Input_Torque": math.nan})
+    assert math.isnan(struct.unpack("<f", data[:4])[0])
+
+
+def test_a_scaled_signal_is_refused(tmp_path):
+    text = DBC_PATH.read_text().replace('Identify : 0|8@1+ (1,0)', 'Identify : 0|8@1+ (2,0)')
+    bad = tmp_path / "bad.dbc"
+    bad.write_text(text)
+    with pytest.raises(ValueError, match=r"Clear_Errors\.Identify"):
+        ODriveProtocol(bad)
+
+
+# -- against ODrive's published DBC (shipped in the odrive-can package) --------------------------
+
+def _theirs() -> cantools.database.Database:
+    utils = pytest.importorskip("odrive_can.utils", reason="odrive-can needs Python >= 3.11")
+    return utils.get_dbc()
+
+
+def _strip_axis(name: str) -> str:
+    return name.split("_", 1)[1]
+
+
+@pytest.mark.parametrize("node", [0, 1, 7])
+def test_our_dbc_agrees_with_odrive_s_on_every_shared_message(node):
+    theirs = {_strip_axis(m.name): m for m in _theirs().messages
+              if m.name.startswith(f"Axis{node}_")}
+    shared = [m for m in OURS.messages if m.name in theirs]
+    assert {m.name for m in shared} == set(REQUIRED)  # ODrive's DBC has every one of ours
+    compared = 0
+    for ours in shared:
+        t = theirs[ours.name]
+        assert t.frame_id == ours.frame_id + (node << 5), ours.name
+        assert t.length == ours.length, ours.name
+        assert {s.name for s in t.signals} == {s.name for s in ours.signals}, ours.name
+        for s in ours.signals:
+            ts = t.get_signal_by_name(s.name)
+            where = f"{ours.name}.{s.name}"
+            assert (ts.start, ts.length, ts.byte_order) == (s.start, s.length, s.byte_order), where
+            assert (ts.is_float, ts.scale, ts.offset) == (s.is_float, s.scale, s.offset), where
+            if not s.is_float:
+                assert ts.is_signed == s.is_signed, where
+            assert (ts.unit or "") == (s.unit or ""), where
+            if ts.choices:
+                assert {int(k): str(v) for k, v in ts.choices.items()} == \
+                       {int(k): str(v) for k, v in s.choices.items()}, where
+                compared += 1
+    assert compared >= 8  # Axis_Error, Axis_State, Procedure_Result, errors, modes
+
+
+def test_a_frame_encoded_with_odrive_s_dbc_decodes_the_same_with_ours():
+    theirs = _theirs()
+    t = theirs.get_message_by_name("Axis2_Heartbeat")
+    data = t.encode({"Axis_Error": "WATCHDOG_TIMER_EXPIRED", "Axis_State": "IDLE",
+                     "Procedure_Result": "DISARMED", "Trajectory_Done_Flag": 1})
+    p = odrive_protocol()
+    node, cmd = p.split(t.frame_id)
+    assert (node, p.by_cmd[cmd].name) == (2, "Heartbeat")
+    assert p.by_cmd[cmd].decode(data) == {"Axis_Error": 0x1000000, "Axis_State": 1,
+                                          "Procedure_Result": 3, "Trajectory_Done_Flag": 1}

@@ -51,6 +51,7 @@ async def _arm_drive_and_starve(channel: str) -> dict[str, object]:
             out["error"] = str(exc)
     finally:
         drv.stop()
+        bus.shutdown()
     return out
 
 

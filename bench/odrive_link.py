@@ -1,0 +1,191 @@
+"""The paper's scenario through an emulated ODrive, two processes, both sampling modes.
+
+    python bench/odrive_link.py [--duration 10] [--rate 1000] [--modes streamed rtr]
+                                [--rt-priority N] [--json bench/results/odrive-link.json]
+
+Until the daemon takes the ``odrive`` profile (issue 13's link seam), the host side is a plain
+loop on absolute deadlines over ``sarcd.link.odrive.ODriveLink``: start_cycle -> collect (until
+0.7 of the period) -> SARC step -> Set_Input_Torque, the command held on a miss, an overrun
+skipping its slots. The drive is ``drive_emulator.odrive.ODriveAxis`` in its own process,
+streaming estimates every millisecond (``streamed``) or answering RTRs (``rtr``). The bus is
+python-can's udp_multicast inside a private network namespace (needs root). Printed and written:
+the sim's sampled RMS e over [T/2, T] and each mode's, its ratio, misses, overruns and the latency
+from estimate received to torque sent; a bare 1 kHz sleep loop is measured first as the floor.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+sys.path.insert(0, str(ROOT))
+
+from drive_emulator.odrive import ODriveAxis, ODriveConfig  # noqa: E402
+from sarcd import config, metrics, rig, sim, trajectory  # noqa: E402
+from sarcd.link.base import LinkError  # noqa: E402
+from sarcd.link.odrive import ODriveLink, ODriveLinkConfig  # noqa: E402
+
+
+def _fifo(prio: int | None) -> None:
+    if prio:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+        except OSError as exc:
+            print(f"SCHED_FIFO {prio} refused: {exc}", file=sys.stderr)
+
+
+def udp_bus():
+    import can
+
+    return can.Bus(interface="udp_multicast", channel=rig.UDP_GROUP)
+
+
+def serve(mode: str, duration: float, prio: int | None) -> None:
+    """The drive process: one ODrive axis, node 0, on the paper's plant."""
+    _fifo(prio)
+    scn = sim.load_scenario("paper")
+    cfg = replace(ODriveConfig(), plant=scn.plant,
+                  encoder_ms=1.0 if mode == "streamed" else 0.0)
+    stop = []
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+    bus = udp_bus()
+    axis = ODriveAxis(bus, 0, cfg)
+    axis.run(lambda: bool(stop), duration=duration)
+    bus.shutdown()
+    sys.stdout.write(json.dumps({"counts": dict(axis.counts)}) + "\n")
+
+
+def host(mode: str, duration: float, rate: float) -> dict:
+    scn = sim.load_scenario("paper")
+    ctrl = config.make_controller(scn)
+    ref_of = trajectory.make(scn.trajectory)
+    period = 1.0 / rate
+    bus = udp_bus()
+    link = ODriveLink(bus, (0,), replace(ODriveLinkConfig(), sampling=mode, encoder_ms=1.0))
+    n = round(duration * rate)
+    t_rec, e_rec, lat = [], [], []
+    misses = overruns = skipped = 0
+    fault = None
+    state = ctrl.initial()
+    current = 0.0
+    try:
+        link.arm(timeout=10.0)
+        t0 = time.monotonic() + 0.01
+        k = 0
+        while k <= n:
+            due = t0 + k * period
+            now = time.monotonic()
+            if now < due:
+                time.sleep(due - now)
+            link.start_cycle(k)
+            got = link.collect(due + 0.7 * period)
+            s = got.get(0)
+            if s is None:
+                misses += 1
+            elif s.fault is not None:
+                fault = s.fault
+                break
+            else:
+                t = k * period
+                out = ctrl.step(state, t, s.q, s.qdot, ref_of(t))
+                state, current = out.state, out.current
+                t_rec.append(t)
+                e_rec.append(out.e)
+            link.command(0, current, True)
+            if s is not None:
+                lat.append((time.monotonic() - s.t_rx) * 1e6)
+            k += 1
+            late = int((time.monotonic() - (t0 + k * period)) / period)
+            if late > 0:  # this cycle ran past the next deadline: skip, never burst
+                overruns += 1
+                skipped += late
+                k += late
+    except LinkError as exc:
+        fault = (exc.kind, str(exc))
+    finally:
+        link.disarm()
+        bus.shutdown()
+    cols = {"t": np.array(t_rec), "q": np.array(e_rec), "qd": np.zeros(len(e_rec))}
+    lat_a = np.array(lat) if lat else np.array([math.nan])
+    return {"mode": mode, "cycles": len(t_rec) + misses, "misses": misses,
+            "overruns": overruns, "skipped_slots": skipped, "fault": fault,
+            "ran_s": t_rec[-1] if t_rec else 0.0,
+            "rms_error_half": metrics.tracking(cols).get("rms_error_half", math.nan),
+            "latency_us": {"p50": float(np.percentile(lat_a, 50)),
+                           "p99": float(np.percentile(lat_a, 99)), "max": float(lat_a.max())},
+            "bad_frames": dict(link.bad_frames), "send_errors": link.send_errors}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=10.0)
+    ap.add_argument("--rate", type=float, default=1000.0)
+    ap.add_argument("--modes", nargs="+", choices=("streamed", "rtr"),
+                    default=["streamed", "rtr"])
+    ap.add_argument("--rt-priority", type=int)
+    ap.add_argument("--json", default=str(HERE / "results" / "odrive-link.json"))
+    ap.add_argument("--serve", choices=("streamed", "rtr"), help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.serve:
+        serve(args.serve, args.duration + 30.0, args.rt_priority)
+        return 0
+    if os.environ.get(rig.INSIDE_ENV) != "1":
+        if not rig.can_netns():
+            print("needs root, unshare and ip for a private network namespace", file=sys.stderr)
+            return 1
+        cmd = rig.in_private_namespace([sys.executable, __file__, *sys.argv[1:]])
+        return os.spawnvpe(os.P_WAIT, cmd[0], cmd, {**os.environ, rig.INSIDE_ENV: "1"})
+    rig.prepare_private_namespace()
+    _fifo(args.rt_priority)
+    out: dict = {"duration_s": args.duration, "rate_hz": args.rate,
+                 "rt_priority": args.rt_priority, "modes": {}}
+    base = [sys.executable, str(HERE / "sleep_baseline.py"), "--seconds", "5"]
+    if args.rt_priority:
+        base += ["--fifo", str(args.rt_priority)]
+    out["sleep_baseline"] = b = json.loads(subprocess.run(base, capture_output=True, text=True,
+                                                          timeout=60, check=True).stdout)
+    print(f"bare 1 kHz sleep loop: lateness p99 {b['p99_us']:.0f} max {b['max_us']:.0f} us, "
+          f"{b['over_1000us']} wake-ups > 1 ms in {b['cycles']}")
+    scn = replace(sim.load_scenario("paper"), duration=args.duration,
+                  control_rate_hz=args.rate)
+    ref = metrics.tracking(sim.run(scn)["columns"])["rms_error_half"]
+    out["sim_rms_error_half"] = ref
+    print(f"sarc-sim sampled: RMS e [T/2, T] {ref:.3g} rad")
+    for mode in args.modes:
+        rt = ["--rt-priority", str(args.rt_priority)] if args.rt_priority else []
+        drive = subprocess.Popen([sys.executable, __file__, "--serve", mode, "--duration",
+                                  str(args.duration), *rt], stdout=subprocess.PIPE, text=True)
+        try:
+            time.sleep(1.0)  # imports and the first heartbeat
+            res = host(mode, args.duration, args.rate)
+        finally:
+            drive.send_signal(signal.SIGTERM)
+            stdout, _ = drive.communicate(timeout=30)
+        res["drive"] = json.loads(stdout) if stdout.strip() else None
+        res["rms_ratio_vs_sim"] = res["rms_error_half"] / ref
+        out["modes"][mode] = res
+        lat = res["latency_us"]
+        print(f"{mode}: {res['cycles']} cycles, {res['misses']} missed, {res['overruns']} "
+              f"overruns; RMS e [T/2, T] {res['rms_error_half']:.3g} rad "
+              f"(x{res['rms_ratio_vs_sim']:.2f} sim); latency p50/p99/max "
+              f"{lat['p50']:.0f}/{lat['p99']:.0f}/{lat['max']:.0f} us; "
+              f"fault {res['fault']}; ran {res['ran_s']:.2f} s")
+    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.json).write_text(json.dumps(out, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

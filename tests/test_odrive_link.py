@@ -7,6 +7,8 @@ law -> command), as the daemon will, and asserts on what the drives did and said
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -23,9 +25,10 @@ from drive_emulator.odrive_state import (
     IDLE,
     WATCHDOG_TIMER_EXPIRED,
 )
+from sarcd.candump import format_line
 from sarcd.link.base import LinkError, Sample
 from sarcd.link.odrive import ODriveLink, ODriveLinkConfig
-from sarcd.odrive_protocol import odrive_protocol
+from sarcd.odrive_protocol import DBC_PATH, odrive_protocol
 from tests.harness import new_channel
 from tests.odrive_harness import odrive_config, odrives
 
@@ -299,3 +302,30 @@ def test_a_non_finite_current_sends_zero_torque():
         time.sleep(0.02)
         torque = axis.axis.input_torque
     assert torque == 0.0
+
+
+@pytest.mark.parametrize("dbc", ["ours", "odrive"])
+def test_a_candump_capture_of_a_session_decodes_with_cantools(dbc, tmp_path):
+    ch = new_channel()
+    spy = can.Bus(interface="virtual", channel=ch)
+    with _armed(ch, "rtr") as (link, _axis):
+        pd_loop(link, 20, {0: 0.1})
+    lines = []
+    while (m := spy.recv(timeout=0)) is not None:
+        lines.append(format_line(m, "vcan0"))
+    spy.shutdown()
+    if dbc == "ours":
+        path, prefix = str(DBC_PATH), ""
+    else:
+        utils = pytest.importorskip("odrive_can.utils", reason="odrive-can needs Python >= 3.11")
+        path, prefix = str(utils.get_dbc_path()), "Axis0_"
+    p = subprocess.run([sys.executable, "-m", "cantools", "decode", "--single-line", path],
+                       input="\n".join(lines) + "\n", capture_output=True, text=True,
+                       timeout=60)
+    assert p.returncode == 0, p.stderr
+    out = p.stdout
+    assert f"{prefix}Heartbeat(Axis_" in out or f"{prefix}Heartbeat(Trajectory" in out
+    assert "Axis_State: CLOSED_LOOP_CONTROL" in out
+    assert "Control_Mode: TORQUE_CONTROL" in out and "Input_Mode: PASSTHROUGH" in out
+    assert f"{prefix}Get_Encoder_Estimates(" in out and f"{prefix}Set_Input_Torque(" in out
+    assert "Axis_Requested_State: IDLE" in out  # the disarm

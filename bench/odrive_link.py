@@ -135,6 +135,8 @@ def main() -> int:
     ap.add_argument("--modes", nargs="+", choices=("streamed", "rtr"),
                     default=["streamed", "rtr"])
     ap.add_argument("--rt-priority", type=int)
+    ap.add_argument("--baseline-seconds", type=float, default=5.0,
+                    help="the bare sleep loop's length; 0 skips it")
     ap.add_argument("--json", default=str(HERE / "results" / "odrive-link.json"))
     ap.add_argument("--serve", choices=("streamed", "rtr"), help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -151,13 +153,15 @@ def main() -> int:
     _fifo(args.rt_priority)
     out: dict = {"duration_s": args.duration, "rate_hz": args.rate,
                  "rt_priority": args.rt_priority, "modes": {}}
-    base = [sys.executable, str(HERE / "sleep_baseline.py"), "--seconds", "5"]
-    if args.rt_priority:
-        base += ["--fifo", str(args.rt_priority)]
-    out["sleep_baseline"] = b = json.loads(subprocess.run(base, capture_output=True, text=True,
-                                                          timeout=60, check=True).stdout)
-    print(f"bare 1 kHz sleep loop: lateness p99 {b['p99_us']:.0f} max {b['max_us']:.0f} us, "
-          f"{b['over_1000us']} wake-ups > 1 ms in {b['cycles']}")
+    if args.baseline_seconds > 0:
+        base = [sys.executable, str(HERE / "sleep_baseline.py"), "--seconds",
+                str(args.baseline_seconds)]
+        if args.rt_priority:
+            base += ["--fifo", str(args.rt_priority)]
+        out["sleep_baseline"] = b = json.loads(subprocess.run(
+            base, capture_output=True, text=True, timeout=60, check=True).stdout)
+        print(f"bare 1 kHz sleep loop: lateness p99 {b['p99_us']:.0f} max {b['max_us']:.0f} "
+              f"us, {b['over_1000us']} wake-ups > 1 ms in {b['cycles']}")
     scn = replace(sim.load_scenario("paper"), duration=args.duration,
                   control_rate_hz=args.rate)
     ref = metrics.tracking(sim.run(scn)["columns"])["rms_error_half"]

@@ -84,8 +84,7 @@ class ODriveAxis:
             "Set_Axis_State": lambda v: self.axis.request_state(int(v["Axis_Requested_State"])),
             "Set_Controller_Mode": lambda v: self.axis.set_controller_mode(
                 int(v["Control_Mode"]), int(v["Input_Mode"])),
-            "Set_Input_Torque": lambda v: self.axis.set_input_torque(
-                v["Input_Torque"] if math.isfinite(v["Input_Torque"]) else 0.0),
+            "Set_Input_Torque": lambda v: self.axis.set_input_torque(v["Input_Torque"]),
             "Set_Limits": lambda v: self.axis.set_limits(v["Velocity_Limit"], v["Current_Limit"]),
             "Clear_Errors": lambda v: self.axis.clear_errors(),
             "Estop": lambda v: self.axis.estop(),

@@ -23,6 +23,7 @@ Controller reference, and ``can_simple.cpp``):
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from sarcd.schema import option
@@ -119,10 +120,14 @@ class ODriveState:
         self.control_mode, self.input_mode = control_mode, input_mode
 
     def set_input_torque(self, torque: float) -> None:
-        self.input_torque = torque
+        self.input_torque = torque if math.isfinite(torque) else 0.0  # NaN would pass clamps
 
     def set_limits(self, vel_limit: float, current_limit: float) -> None:
-        self.vel_limit, self.current_limit = abs(vel_limit), abs(current_limit)
+        # A NaN limit would disable the clamps (every comparison with it is false): kept out.
+        if math.isfinite(vel_limit):
+            self.vel_limit = abs(vel_limit)
+        if math.isfinite(current_limit):
+            self.current_limit = abs(current_limit)
 
     def estop(self) -> None:
         self.fail(ESTOP_REQUESTED)

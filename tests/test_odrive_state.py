@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 import pytest
@@ -102,12 +103,20 @@ def test_torque_passes_through_within_limits():
     assert a.iq_setpoint(0.0) == pytest.approx(0.3 / P.torque_constant)
 
 
+def test_a_non_finite_torque_is_zero():
+    a = armed()
+    a.set_input_torque(math.nan)
+    assert a.torque_setpoint(0.0) == 0.0
+
+
 def test_current_limit_clamps_torque_and_set_limits_changes_it():
     a = armed()
     a.set_input_torque(-100.0)
     assert a.torque_setpoint(0.0) == pytest.approx(-P.current_limit * P.torque_constant)
     a.set_limits(10.0, 5.0)
     assert a.iq_setpoint(0.0) == pytest.approx(-5.0)
+    a.set_limits(math.nan, math.inf)  # ignored: a NaN would open the clamps
+    assert a.iq_setpoint(0.0) == pytest.approx(-5.0) and a.vel_limit == 10.0
 
 
 def test_torque_mode_velocity_limit_ramps_torque_to_zero_at_vel_limit():

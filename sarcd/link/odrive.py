@@ -67,6 +67,7 @@ class _Node:
     """What the link last heard from one drive."""
 
     hb_t: float | None = None  # arrival of the last heartbeat
+    hb_count: int = 0
     error: int = 0
     state: int = 0
     result: int = 0
@@ -92,7 +93,6 @@ class ODriveLink(Link):
         self.heartbeats = 0
         self._hb = self.proto["Heartbeat"]
         self._est = self.proto["Get_Encoder_Estimates"]
-        self._torque = self.proto["Set_Input_Torque"]
         self._max_age = 0.0 if cfg.sampling == "rtr" else cfg.encoder_ms * 1e-3
 
     # -- the seam ----------------------------------------------------------------------------
@@ -121,6 +121,7 @@ class ODriveLink(Link):
                                 f"{', '.join(map(str, silent))})")
             self._receive(min(0.01, max(0.0, deadline - self.clock())))
         t_request = self.clock()
+        hb0 = {n: s.hb_count for n, s in self.state.items()}
         for n in self.nodes:
             self._send(n, "Clear_Errors", {"Identify": 0})
             self._send(n, "Set_Controller_Mode",
@@ -132,9 +133,11 @@ class ODriveLink(Link):
             pending = []
             for n, s in self.state.items():
                 fresh = s.hb_t is not None and s.hb_t > t_request
-                if fresh and s.error:
+                # One heartbeat may have been on its way before Clear_Errors: an error still
+                # shown by the second one after the request persists.
+                if s.error and s.hb_count - hb0[n] >= 2:
                     raise LinkError(n, "BringUp", f"axis error during bring-up: {self._why(n)}")
-                if not (fresh and s.state == CLOSED_LOOP_CONTROL):
+                if not (fresh and s.state == CLOSED_LOOP_CONTROL and s.error == 0):
                     pending.append(n)
             if not pending:
                 break
@@ -245,6 +248,7 @@ class ODriveLink(Link):
                 return
             v = self._hb.decode(bytes(msg.data))
             s.hb_t, s.error = now, int(v["Axis_Error"])
+            s.hb_count += 1
             s.state, s.result = int(v["Axis_State"]), int(v["Procedure_Result"])
             self.heartbeats += 1
         elif cmd == self._est.cmd:

@@ -17,9 +17,11 @@ from __future__ import annotations
 import logging
 import math
 import queue
+import threading
 import time
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import can
@@ -219,3 +221,25 @@ class ODriveAxis:
             self.tick(now)
             if duration is not None and now - start >= duration:
                 break
+
+
+@contextmanager
+def serving(open_bus: Callable[[], can.BusABC], nodes: Sequence[int],
+            cfg: ODriveConfig) -> Iterator[dict[int, ODriveAxis]]:
+    """Several axes, one thread and one bus connection each (``drive-emulator --profile odrive
+    --nodes N``), served until the block exits; the buses are shut down after."""
+    buses = [open_bus() for _ in nodes]
+    axes = {n: ODriveAxis(b, n, cfg) for n, b in zip(nodes, buses, strict=True)}
+    stop = threading.Event()
+    threads = [threading.Thread(target=a.run, args=(stop.is_set,), name=f"odrive-{n}",
+                                daemon=True) for n, a in axes.items()]
+    for th in threads:
+        th.start()
+    try:
+        yield axes
+    finally:
+        stop.set()
+        for th in threads:
+            th.join(timeout=5)
+        for b in buses:
+            b.shutdown()

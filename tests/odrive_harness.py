@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import threading
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import replace
 
 import can
 
-from drive_emulator.odrive import ODriveAxis, ODriveConfig
+from drive_emulator.odrive import ODriveAxis, ODriveConfig, serving
 
 
 def odrive_config(**kw: object) -> ODriveConfig:
@@ -24,19 +23,6 @@ def odrive_config(**kw: object) -> ODriveConfig:
 @contextmanager
 def odrives(channel: str, nodes: Sequence[int] = (0,),
             cfg: ODriveConfig | None = None) -> Iterator[dict[int, ODriveAxis]]:
-    cfg = cfg or ODriveConfig()
-    buses = [can.Bus(interface="virtual", channel=channel) for _ in nodes]
-    axes = {n: ODriveAxis(b, n, cfg) for n, b in zip(nodes, buses, strict=True)}
-    stop = threading.Event()
-    threads = [threading.Thread(target=a.run, args=(stop.is_set,), daemon=True)
-               for a in axes.values()]
-    for th in threads:
-        th.start()
-    try:
+    with serving(lambda: can.Bus(interface="virtual", channel=channel), nodes,
+                 cfg or ODriveConfig()) as axes:
         yield axes
-    finally:
-        stop.set()
-        for th in threads:
-            th.join(timeout=5)
-        for b in buses:
-            b.shutdown()

@@ -48,10 +48,10 @@ class Clocked:
     def received(self) -> list[tuple[str, dict[str, float]]]:
         out = []
         while (m := self.host.recv(timeout=0)) is not None:
-            node, cmd = PROTO.split(m.arbitration_id)
-            assert node == 4 and not m.is_remote_frame
-            name = PROTO.by_cmd[cmd].name
-            out.append((name, PROTO[name].decode(bytes(m.data))))
+            name, node, values = PROTO.decode_frame(m.arbitration_id, bytes(m.data),
+                                                    m.is_remote_frame)
+            assert node == 4 and values is not None
+            out.append((name, values))
         return out
 
     def arm(self) -> None:

@@ -38,6 +38,18 @@ def test_node_ids_are_node_shifted_by_five():
         p.frame_id("Heartbeat", 64)
 
 
+def test_frames_decode_with_node_and_request():
+    p = odrive_protocol()
+    data = p["Set_Input_Torque"].encode({"Input_Torque": 0.25})
+    assert p.decode_frame(5 << 5 | 0x0E, data) == ("Set_Input_Torque", 5, {"Input_Torque": 0.25})
+    assert p.decode_frame(2 << 5 | 0x09, b"", is_remote=True) == \
+        ("Get_Encoder_Estimates", 2, None)
+    with pytest.raises(ValueError, match="unknown_id"):
+        p.decode_frame(0x0C, b"\0" * 8)  # Set_Input_Pos: not in our DBC
+    with pytest.raises(ValueError, match="wrong_length"):
+        p.decode_frame(0x01, b"\0" * 4)
+
+
 def test_error_bits_are_named():
     p = odrive_protocol()
     assert p.error_names(0) == "NONE"

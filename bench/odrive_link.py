@@ -1,14 +1,16 @@
 """The paper's scenario through an emulated ODrive, two processes, both sampling modes.
 
     python bench/odrive_link.py [--duration 10] [--rate 1000] [--modes streamed rtr]
-                                [--rt-priority N] [--json bench/results/odrive-link.json]
+                                [--bus netns-udp|vcan] [--plant-rate HZ] [--rt-priority N]
+                                [--json bench/results/odrive-link.json]
 
 Until the daemon takes the ``odrive`` profile (issue 13's link seam), the host side is a plain
 loop on absolute deadlines over ``sarcd.link.odrive.ODriveLink``: start_cycle -> collect (until
 0.7 of the period) -> SARC step -> Set_Input_Torque, the command held on a miss, an overrun
 skipping its slots. The drive is ``drive_emulator.odrive.ODriveAxis`` in its own process,
-streaming estimates every millisecond (``streamed``) or answering RTRs (``rtr``). The bus is
-python-can's udp_multicast inside a private network namespace (needs root). Printed and written:
+streaming estimates once a loop period (``streamed``) or answering RTRs (``rtr``). The bus is
+python-can's udp_multicast inside a private network namespace (needs root), or SocketCAN vcan0
+(``--bus vcan``: the CI guest runs it at 50 Hz). Printed and written:
 the sim's sampled RMS e over [T/2, T] and each mode's, its ratio, misses, overruns and the latency
 from estimate received to torque sent; a bare 1 kHz sleep loop is measured first as the floor.
 """
@@ -46,34 +48,44 @@ def _fifo(prio: int | None) -> None:
             print(f"SCHED_FIFO {prio} refused: {exc}", file=sys.stderr)
 
 
-def udp_bus():
+def open_bus(kind: str):
     import can
 
+    if kind == "vcan":
+        return can.Bus(interface="socketcan", channel="vcan0")
     return can.Bus(interface="udp_multicast", channel=rig.UDP_GROUP)
 
 
-def serve(mode: str, duration: float, prio: int | None) -> None:
+def scenario(duration: float, rate: float, plant_rate: float | None) -> sim.Scenario:
+    scn = replace(sim.load_scenario("paper"), duration=duration, control_rate_hz=rate)
+    if plant_rate:
+        scn = replace(scn, plant=replace(scn.plant, rate_hz=plant_rate))
+    return scn
+
+
+def serve(args: argparse.Namespace) -> None:
     """The drive process: one ODrive axis, node 0, on the paper's plant."""
-    _fifo(prio)
-    scn = sim.load_scenario("paper")
+    _fifo(args.rt_priority)
+    scn = scenario(args.duration, args.rate, args.plant_rate)
     cfg = replace(ODriveConfig(), plant=scn.plant,
-                  encoder_ms=1.0 if mode == "streamed" else 0.0)
+                  encoder_ms=1e3 / args.rate if args.serve == "streamed" else 0.0)
     stop = []
     signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
-    bus = udp_bus()
+    bus = open_bus(args.bus)
     axis = ODriveAxis(bus, 0, cfg)
-    axis.run(lambda: bool(stop), duration=duration)
+    axis.run(lambda: bool(stop), duration=args.duration + 30.0)
     bus.shutdown()
     sys.stdout.write(json.dumps({"counts": dict(axis.counts)}) + "\n")
 
 
-def host(mode: str, duration: float, rate: float) -> dict:
-    scn = sim.load_scenario("paper")
+def host(mode: str, scn: sim.Scenario, bus_kind: str) -> dict:
     ctrl = config.make_controller(scn)
     ref_of = trajectory.make(scn.trajectory)
+    duration, rate = scn.duration, scn.control_rate_hz
     period = 1.0 / rate
-    bus = udp_bus()
-    link = ODriveLink(bus, (0,), replace(ODriveLinkConfig(), sampling=mode, encoder_ms=1.0))
+    bus = open_bus(bus_kind)
+    link = ODriveLink(bus, (0,), replace(ODriveLinkConfig(), sampling=mode,
+                                         encoder_ms=1e3 / rate))
     n = round(duration * rate)
     t_rec, e_rec, lat = [], [], []
     misses = overruns = skipped = 0
@@ -81,7 +93,7 @@ def host(mode: str, duration: float, rate: float) -> dict:
     state = ctrl.initial()
     current = 0.0
     try:
-        link.arm(timeout=10.0)
+        link.arm(timeout=rig.START_TIMEOUT_S)  # the drive process may still be starting
         t0 = time.monotonic() + 0.01
         k = 0
         while k <= n:
@@ -135,24 +147,28 @@ def main() -> int:
     ap.add_argument("--modes", nargs="+", choices=("streamed", "rtr"),
                     default=["streamed", "rtr"])
     ap.add_argument("--rt-priority", type=int)
+    ap.add_argument("--bus", choices=("netns-udp", "vcan"), default="netns-udp")
+    ap.add_argument("--plant-rate", type=float, help="Hz; the paper's 20 kHz by default")
     ap.add_argument("--baseline-seconds", type=float, default=5.0,
                     help="the bare sleep loop's length; 0 skips it")
     ap.add_argument("--json", default=str(HERE / "results" / "odrive-link.json"))
     ap.add_argument("--serve", choices=("streamed", "rtr"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.serve:
-        serve(args.serve, args.duration + 30.0, args.rt_priority)
+        serve(args)
         return 0
-    if os.environ.get(rig.INSIDE_ENV) != "1":
+    if args.bus == "netns-udp" and os.environ.get(rig.INSIDE_ENV) != "1":
         if not rig.can_netns():
             print("needs root, unshare and ip for a private network namespace", file=sys.stderr)
             return 1
         cmd = rig.in_private_namespace([sys.executable, __file__, *sys.argv[1:]])
         return os.spawnvpe(os.P_WAIT, cmd[0], cmd, {**os.environ, rig.INSIDE_ENV: "1"})
-    rig.prepare_private_namespace()
+    if args.bus == "netns-udp":
+        rig.prepare_private_namespace()
     _fifo(args.rt_priority)
-    out: dict = {"duration_s": args.duration, "rate_hz": args.rate,
-                 "rt_priority": args.rt_priority, "modes": {}}
+    out: dict = {"duration_s": args.duration, "rate_hz": args.rate, "bus": args.bus,
+                 "plant_rate_hz": args.plant_rate, "rt_priority": args.rt_priority,
+                 "modes": {}}
     if args.baseline_seconds > 0:
         base = [sys.executable, str(HERE / "sleep_baseline.py"), "--seconds",
                 str(args.baseline_seconds)]
@@ -162,18 +178,19 @@ def main() -> int:
             base, capture_output=True, text=True, timeout=60, check=True).stdout)
         print(f"bare 1 kHz sleep loop: lateness p99 {b['p99_us']:.0f} max {b['max_us']:.0f} "
               f"us, {b['over_1000us']} wake-ups > 1 ms in {b['cycles']}")
-    scn = replace(sim.load_scenario("paper"), duration=args.duration,
-                  control_rate_hz=args.rate)
+    scn = scenario(args.duration, args.rate, args.plant_rate)
     ref = metrics.tracking(sim.run(scn)["columns"])["rms_error_half"]
     out["sim_rms_error_half"] = ref
     print(f"sarc-sim sampled: RMS e [T/2, T] {ref:.3g} rad")
     for mode in args.modes:
-        rt = ["--rt-priority", str(args.rt_priority)] if args.rt_priority else []
+        opt = ["--rt-priority", str(args.rt_priority)] if args.rt_priority else []
+        if args.plant_rate:
+            opt += ["--plant-rate", str(args.plant_rate)]
         drive = subprocess.Popen([sys.executable, __file__, "--serve", mode, "--duration",
-                                  str(args.duration), *rt], stdout=subprocess.PIPE, text=True)
+                                  str(args.duration), "--rate", str(args.rate), "--bus",
+                                  args.bus, *opt], stdout=subprocess.PIPE, text=True)
         try:
-            time.sleep(1.0)  # imports and the first heartbeat
-            res = host(mode, args.duration, args.rate)
+            res = host(mode, scn, args.bus)  # bring-up waits for the drive's first heartbeat
         finally:
             drive.send_signal(signal.SIGTERM)
             stdout, _ = drive.communicate(timeout=30)

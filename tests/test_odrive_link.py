@@ -215,7 +215,8 @@ def test_estimates_stopped_are_misses_and_they_resume(sampling):
         axis.silent.discard("Get_Encoder_Estimates")
         after = pd_loop(link, 30, {0: 0.0})
         withheld = axis.counts["withheld_Get_Encoder_Estimates"]
-    assert during.misses == during.cycles == 30
+    # One estimate sent just as the stream was cut may still arrive (a stalled drive thread).
+    assert during.cycles == 30 and during.misses >= 29
     assert before.misses < before.cycles and after.misses < after.cycles
     assert withheld >= (30 if sampling == "rtr" else 1)
 

@@ -32,6 +32,7 @@ from drive_emulator.odrive_state import ODriveParams, ODriveState
 from drive_emulator.plant import Plant, PlantParams
 from sarcd.odrive_protocol import odrive_protocol
 from sarcd.schema import option
+from sarcd.units import position_from_counts
 
 log = logging.getLogger("drive-emulator.odrive")
 
@@ -103,9 +104,9 @@ class ODriveAxis:
         return self.plant.tracker.vel / TURN
 
     def position(self) -> float:
-        """The encoder position, rev."""
-        enc = self.cfg.plant.encoder
-        return self.plant.feedback().counts * enc.rad_per_count / TURN
+        """The encoder position, rev (the count's centre, as the simulator reads it)."""
+        cpr = self.cfg.plant.encoder.counts_per_rev
+        return position_from_counts(self.plant.feedback().counts, cpr) / TURN
 
     def advance_to(self, now: float) -> None:
         if self.t_plant is None:

@@ -78,14 +78,15 @@ def serve(args: argparse.Namespace) -> None:
     sys.stdout.write(json.dumps({"counts": dict(axis.counts)}) + "\n")
 
 
-def host(mode: str, scn: sim.Scenario, bus_kind: str) -> dict:
+def host(mode: str, scn: sim.Scenario, bus_kind: str, heartbeat_timeout: float) -> dict:
     ctrl = config.make_controller(scn)
     ref_of = trajectory.make(scn.trajectory)
     duration, rate = scn.duration, scn.control_rate_hz
     period = 1.0 / rate
     bus = open_bus(bus_kind)
     link = ODriveLink(bus, (0,), replace(ODriveLinkConfig(), sampling=mode,
-                                         encoder_ms=1e3 / rate))
+                                         encoder_ms=1e3 / rate,
+                                         heartbeat_timeout=heartbeat_timeout))
     n = round(duration * rate)
     t_rec, e_rec, lat = [], [], []
     misses = overruns = skipped = 0
@@ -149,6 +150,8 @@ def main() -> int:
     ap.add_argument("--rt-priority", type=int)
     ap.add_argument("--bus", choices=("netns-udp", "vcan"), default="netns-udp")
     ap.add_argument("--plant-rate", type=float, help="Hz; the paper's 20 kHz by default")
+    ap.add_argument("--heartbeat-timeout", type=float, default=0.5,
+                    help="s without a heartbeat before HeartbeatLost (the guest stalls longer)")
     ap.add_argument("--baseline-seconds", type=float, default=5.0,
                     help="the bare sleep loop's length; 0 skips it")
     ap.add_argument("--json", default=str(HERE / "results" / "odrive-link.json"))
@@ -190,7 +193,8 @@ def main() -> int:
                                   str(args.duration), "--rate", str(args.rate), "--bus",
                                   args.bus, *opt], stdout=subprocess.PIPE, text=True)
         try:
-            res = host(mode, scn, args.bus)  # bring-up waits for the drive's first heartbeat
+            # Bring-up waits for the drive's first heartbeat.
+            res = host(mode, scn, args.bus, args.heartbeat_timeout)
         finally:
             drive.send_signal(signal.SIGTERM)
             stdout, _ = drive.communicate(timeout=30)

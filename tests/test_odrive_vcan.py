@@ -4,7 +4,8 @@ cantools and by our codec with the shipped DBC.
 
 The guest runs Python 13-50x slower than the host (see tests/test_link_twoproc.py), so the loop
 runs at SARC_VCAN_RATE (50 Hz there) on a 1 kHz plant, and the checks are behaviour: bring-up,
-no fault, samples arriving, the motor tracking, every captured frame decoding.
+no fault, samples arriving, the motor tracking, every captured frame decoding. The guest stalls a
+process for more than the default 0.5 s heartbeat timeout (631 ms seen once), hence 5 s here.
 """
 
 from __future__ import annotations
@@ -40,7 +41,8 @@ def test_odrive_pair_over_vcan_and_its_candump_capture_decodes(tmp_path: Path) -
             time.sleep(0.5)
             p = subprocess.run([sys.executable, str(ROOT / "bench" / "odrive_link.py"), "--bus",
                                 "vcan", "--rate", str(RATE), "--plant-rate", "1000",
-                                "--duration", "4", "--baseline-seconds", "0", "--json",
+                                "--duration", "4", "--baseline-seconds", "0",
+                                "--heartbeat-timeout", "5", "--json",
                                 str(tmp_path / "res.json")],
                                capture_output=True, text=True, timeout=600)
         finally:
@@ -50,7 +52,7 @@ def test_odrive_pair_over_vcan_and_its_candump_capture_decodes(tmp_path: Path) -
     res = json.loads((tmp_path / "res.json").read_text())
     for mode in ("streamed", "rtr"):
         r = res["modes"][mode]
-        assert r["fault"] is None, (mode, r["fault"])
+        assert r["fault"] is None, (mode, r)
         assert r["misses"] < r["cycles"] / 2, (mode, r)
         assert r["rms_error_half"] < 0.02, (mode, r)  # a PD loop: 0.13 rad
         assert r["bad_frames"] == {}

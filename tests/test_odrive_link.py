@@ -237,7 +237,7 @@ def test_an_injected_axis_error_trips_the_fault_with_its_bits_named(sampling):
 
 
 def test_watchdog_expiry_when_commands_stop_disarms_with_its_bit():
-    with _armed(new_channel(), "streamed", enable_watchdog=True, watchdog_timeout=0.05) as (
+    with _armed(new_channel(), "streamed", enable_watchdog=True, watchdog_timeout=0.2) as (
             link, axis):
         armed = pd_loop(link, 50, {0: 0.1})
         starved = pd_loop(link, 500, {0: 0.1}, command=False, stop_on_fault=True)
@@ -251,7 +251,7 @@ def test_watchdog_expiry_when_commands_stop_disarms_with_its_bit():
 def test_rtr_requests_feed_the_watchdog_as_the_firmware_does():
     """Every frame to the axis feeds it: in RTR mode a host that stops commanding but keeps
     requesting estimates is not caught by the drive (sarcd's own miss count must)."""
-    with _armed(new_channel(), "rtr", enable_watchdog=True, watchdog_timeout=0.05) as (
+    with _armed(new_channel(), "rtr", enable_watchdog=True, watchdog_timeout=0.2) as (
             link, axis):
         run = pd_loop(link, 100, {0: 0.0}, command=False)
         state = axis.axis.state

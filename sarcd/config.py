@@ -28,7 +28,8 @@ class LawConfig:
                          doc="paper: SARC safeguards off, as printed (stuck band kept)")
     sarc: SarcParams = option(SarcParams(), doc="SARC law")
     pd: PDParams = option(PDParams(), doc="PD baseline")
-    trajectory: trajectory.TrajectorySpec = option(trajectory.PAPER, doc="reference")
+    trajectory: trajectory.TrajectorySpec = option(trajectory.PAPER, kinds=trajectory.KINDS,
+                                                   doc="reference")
 
 
 def read_yaml(path: str | Path) -> Any:
@@ -42,15 +43,10 @@ def read_yaml(path: str | Path) -> Any:
 
 
 def from_dict(cls: type[C], data: Any, source: str) -> C:
-    """Build a top-level config; the tagged ``trajectory`` section is parsed by its kind."""
-    if data is None:
-        data = {}
-    if not isinstance(data, dict):
+    """Build a top-level config (kind-tagged sections such as ``trajectory`` by their kind)."""
+    if data is not None and not isinstance(data, dict):
         raise ConfigError(source, "", "expected a mapping at the top level")
-    data = dict(data)
-    traj = trajectory.parse(data.pop("trajectory"), source) if "trajectory" in data else None
-    cfg = build(cls, data, source)
-    return replace(cfg, trajectory=traj) if traj is not None else cfg  # type: ignore[type-var]
+    return build(cls, data, source)
 
 
 def load(cls: type[C], path: str | Path) -> C:

@@ -38,12 +38,38 @@ def option(
     lt: float | None = None,
     choices: tuple[str, ...] | None = None,
     length: int | None = None,
+    kinds: Mapping[str, type] | None = None,
 ) -> Any:
-    """A dataclass field with its validation rules and documentation."""
+    """A dataclass field with its validation rules and documentation.
+
+    ``kinds`` makes the field a kind-tagged section (its type a :class:`Tagged`): the YAML
+    mapping's ``kind`` picks the dataclass, and the other keys are that dataclass's fields.
+    """
     meta = {"unit": unit, "doc": doc, "ge": ge, "gt": gt, "le": le, "lt": lt,
-            "choices": choices, "length": length}
+            "choices": choices, "length": length, "kinds": kinds}
     # Frozen dataclasses are hashable, so a nested section can be a plain shared default.
     return dataclasses.field(default=default, metadata=meta)
+
+
+@dataclasses.dataclass(frozen=True)
+class Tagged:
+    """A kind-tagged section: which kind, and that kind's parameters."""
+
+    kind: str
+    params: Any
+
+
+def build_tagged(cls: type[T], kinds: Mapping[str, type], data: Any, source: str = "<config>",
+                 prefix: str = "") -> T:
+    """Build a :class:`Tagged` subclass; a key that belongs to another kind is an error."""
+    if not isinstance(data, Mapping):
+        raise ConfigError(source, prefix, "expected a mapping with a 'kind' key")
+    kind = data.get("kind")
+    if not isinstance(kind, str) or kind not in kinds:
+        raise ConfigError(source, _join(prefix, "kind"),
+                          f"must be one of {', '.join(kinds)}; got {kind!r}")
+    rest = {k: v for k, v in data.items() if k != "kind"}
+    return cls(kind, build(kinds[kind], rest, source, prefix))  # type: ignore[call-arg]
 
 
 def _check_range(value: float | int, meta: Mapping[str, Any], source: str, key: str) -> None:
@@ -73,6 +99,8 @@ def _number(raw: Any, kind: type, source: str, key: str) -> float | int:
 
 def _convert(tp: Any, raw: Any, meta: Mapping[str, Any], source: str, key: str) -> Any:
     origin = typing.get_origin(tp)
+    if meta.get("kinds"):
+        return build_tagged(tp, meta["kinds"], raw, source, key)
     if dataclasses.is_dataclass(tp):
         return build(tp, raw, source, key)
     if origin in (typing.Union, types.UnionType):
@@ -151,7 +179,9 @@ def describe(cls: type, prefix: str = "") -> list[tuple[str, str, str, str]]:
 
 
 def as_dict(obj: Any) -> Any:
-    """A dataclass as plain YAML/JSON-able data."""
+    """A dataclass as plain YAML/JSON-able data (a tagged section as its YAML mapping)."""
+    if isinstance(obj, Tagged):
+        return {"kind": obj.kind, **as_dict(obj.params)}
     if dataclasses.is_dataclass(obj):
         return {f.name: as_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
     if isinstance(obj, tuple):

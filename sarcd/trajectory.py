@@ -7,12 +7,12 @@ so a key that belongs to another kind is an error rather than silently ignored.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 from sarcd.control.base import Reference
-from sarcd.schema import ConfigError, as_dict, build, option
+from sarcd.schema import Tagged, build_tagged, option
 
 
 @dataclass(frozen=True)
@@ -58,24 +58,12 @@ KINDS: dict[str, type] = {"cosine": Cosine, "sine": Sine, "step": Step, "trapezo
 
 
 @dataclass(frozen=True)
-class TrajectorySpec:
-    kind: str
-    params: Any
+class TrajectorySpec(Tagged):
+    pass
 
 
 def parse(data: Any, source: str = "<config>", prefix: str = "trajectory") -> TrajectorySpec:
-    if not isinstance(data, Mapping):
-        raise ConfigError(source, prefix, "expected a mapping with a 'kind' key")
-    kind = data.get("kind")
-    if not isinstance(kind, str) or kind not in KINDS:
-        raise ConfigError(source, f"{prefix}.kind",
-                          f"must be one of {', '.join(KINDS)}; got {kind!r}")
-    rest = {k: v for k, v in data.items() if k != "kind"}
-    return TrajectorySpec(kind, build(KINDS[kind], rest, source, prefix))
-
-
-def spec_as_dict(spec: TrajectorySpec) -> dict[str, Any]:
-    return {"kind": spec.kind, **as_dict(spec.params)}
+    return build_tagged(TrajectorySpec, KINDS, data, source, prefix)
 
 
 PAPER = TrajectorySpec("cosine", Cosine())

@@ -2,6 +2,8 @@
 
 Slipping: tau_f = [tau_st + tau_p(q) - tau_e (1 - exp(-T0 |q'|))] sgn(q') + k_vis q',
 with tau_p(q) = beta1 sin(beta2 q + beta3). Sticking is handled by the motor integrator.
+``model: {kind: lugre}`` replaces the map by LuGre's dynamic friction (drive_emulator/lugre.py),
+whose steady state is this map.
 """
 
 from __future__ import annotations
@@ -9,7 +11,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from sarcd.schema import option
+from drive_emulator.lugre import LugreParams
+from sarcd.schema import Tagged, option
 
 
 @dataclass(frozen=True)
@@ -19,6 +22,23 @@ class Hysteresis:
     enabled: bool = option(False, doc="use tau_e_decel/T0_decel while decelerating")
     tau_e_decel: float = option(0.3, unit="A", ge=0.0, doc="Stribeck dip while decelerating")
     T0_decel: float = option(20.0, unit="s/rad", gt=0.0, doc="Stribeck decay while decelerating")
+    speed_band: float = option(
+        0.01, unit="rad/s", ge=0.0,
+        doc="decelerating once the speed is this far below its peak, accelerating again once "
+            "this far above its trough (without it the curves swap every step at low speed)")
+
+
+@dataclass(frozen=True)
+class Static:
+    """The map below, with the motor's exact stick-slip switching at zero velocity."""
+
+
+MODELS: dict[str, type] = {"static": Static, "lugre": LugreParams}
+
+
+@dataclass(frozen=True)
+class FrictionModel(Tagged):
+    pass
 
 
 @dataclass(frozen=True)
@@ -33,8 +53,12 @@ class FrictionParams:
         (0.35, 0.0, 0.5), unit="A, 1/rad, rad", length=3,
         doc="position-dependent friction beta1 sin(beta2 q + beta3)")
     hysteresis: Hysteresis = option(Hysteresis(), doc="friction hysteresis (Remark 1)")
+    model: FrictionModel = option(FrictionModel("static", Static()), kinds=MODELS,
+                                  doc="kind: static (the map) or lugre (dynamic, its parameters)")
 
     def __post_init__(self) -> None:
+        if self.model.kind == "lugre" and self.hysteresis.enabled:
+            raise ValueError("hysteresis is the static model's: LuGre has its own frictional lag")
         # A dip deeper than the lowest breakaway level would make friction push the motor.
         floor = self.tau_st - abs(self.beta[0])
         deepest = max(self.tau_e, self.hysteresis.tau_e_decel if self.hysteresis.enabled else 0.0)
@@ -50,14 +74,17 @@ def breakaway(p: FrictionParams, q: float) -> float:
     return p.tau_st + b1 * math.sin(b2 * q + b3)
 
 
-def slipping(p: FrictionParams, q: float, v: float, decelerating: bool = False) -> float:
-    """Friction torque while moving at v != 0."""
+def level(p: FrictionParams, q: float, speed: float, decelerating: bool = False) -> float:
+    """Magnitude of the map without its viscous term: LuGre's g(v)."""
     tau_e, t0 = p.tau_e, p.T0
     if decelerating and p.hysteresis.enabled:
         tau_e, t0 = p.hysteresis.tau_e_decel, p.hysteresis.T0_decel
-    speed = abs(v)
-    level = breakaway(p, q) - tau_e * (1.0 - math.exp(-t0 * speed))
-    return math.copysign(level, v) + p.k_vis * v
+    return breakaway(p, q) - tau_e * (1.0 - math.exp(-t0 * speed))
+
+
+def slipping(p: FrictionParams, q: float, v: float, decelerating: bool = False) -> float:
+    """Friction torque while moving at v != 0."""
+    return math.copysign(level(p, q, abs(v), decelerating), v) + p.k_vis * v
 
 
 def residual(p: FrictionParams, tau_e_hat: float, t0_hat: float, q: float, v: float) -> float:

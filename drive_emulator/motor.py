@@ -5,6 +5,9 @@ in which the velocity would cross zero is split at the crossing (found by linear
 there the motor sticks if the applied current is within the breakaway level at that position,
 or slips on in the direction of the current. No Karnopp band is needed, and the sticking time
 does not depend on the step size (tested).
+
+With ``friction.model.kind: lugre`` the step is drive_emulator/lugre.py's instead: no switching,
+the bristle holds the motor while it sticks.
 """
 
 from __future__ import annotations
@@ -12,7 +15,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from drive_emulator.friction import FrictionParams, breakaway, slipping
+from drive_emulator import lugre
+from drive_emulator.friction import FrictionParams, breakaway, level, slipping
 from sarcd.schema import option
 
 
@@ -33,7 +37,12 @@ class Motor:
         self.q = q0
         self.v = v0
         self.decelerating = False
+        self._turn_speed = 0.0  # the peak (accelerating) or trough (decelerating) speed so far
         self.current = 0.0
+        self.z = 0.0  # LuGre's bristle deflection (rad)
+        model = params.friction.model
+        self._lugre: lugre.LugreParams | None = model.params if model.kind == "lugre" else None
+        self._lugre_friction = 0.0
 
     def _accel(self, q: float, v: float, i: float, s: float) -> float:
         p = self.p
@@ -48,6 +57,12 @@ class Motor:
     def step(self, h: float, i: float) -> None:
         """Advance by h seconds with current i applied."""
         self.current = i
+        if self._lugre is not None:
+            p, f = self.p, self.p.friction
+            self.q, self.v, self.z, self._lugre_friction = lugre.step(
+                self._lugre, lambda q, speed: level(f, q, speed), p.J, p.B, f.k_vis,
+                self.q, self.v, self.z, i, h)
+            return
         for _ in range(3):  # at most: slip to a stop, break away the other way
             h = self._step(h, i)
             if h <= 0.0:
@@ -67,7 +82,7 @@ class Motor:
         a2 = self._accel(q + h * v, vp, i, s)
         vn = v + 0.5 * h * (a1 + a2)
         if s * vn > 0.0:
-            self.decelerating = s * (vn - v) < 0.0
+            self._track_acceleration(s * vn)
             self.q = q + 0.5 * h * (v + vn)
             self.v = vn
             return 0.0
@@ -76,15 +91,37 @@ class Motor:
         self.q = q + 0.5 * v * tc
         self.v = 0.0
         self.decelerating = False
+        self._turn_speed = 0.0
         return h - tc if tc > 0.0 else 0.0
+
+    def _track_acceleration(self, speed: float) -> None:
+        """Switch between the hysteresis curves only past a speed band (a Schmitt trigger).
+
+        At low speed the decelerating curve has the lower friction, so switching on the sign
+        of the acceleration alone swapped the curves every step.
+        """
+        band = self.p.friction.hysteresis.speed_band
+        if self.decelerating:
+            if speed > self._turn_speed + band:
+                self.decelerating = False
+            self._turn_speed = speed if not self.decelerating else min(self._turn_speed, speed)
+        else:
+            if speed < self._turn_speed - band:
+                self.decelerating = True
+            self._turn_speed = speed if self.decelerating else max(self._turn_speed, speed)
 
     @property
     def stuck(self) -> bool:
+        if self._lugre is not None:
+            g = level(self.p.friction, self.q, abs(self.v))
+            return lugre.sticking(self._lugre, g, self.z, self.v)
         return self.v == 0.0 and abs(self.current) <= breakaway(self.p.friction, self.q)
 
     @property
     def friction(self) -> float:
         """Friction torque now: equal to the applied current while stuck."""
+        if self._lugre is not None:
+            return self._lugre_friction
         if self.v == 0.0:
             fs = breakaway(self.p.friction, self.q)
             return max(-fs, min(fs, self.current))

@@ -58,6 +58,7 @@ def run(scn: Scenario, progress: Callable[[float], None] | None = None) -> dict[
     step = ctrl.step
     estimates = ctrl.estimates
     nan = math.nan
+    stuck_samples = 0
     report_every = max(1, n // 20)
     wall0 = time.perf_counter()
     for k in range(n + 1):
@@ -77,10 +78,12 @@ def run(scn: Scenario, progress: Callable[[float], None] | None = None) -> dict[
              est.get("psi1", nan), est.get("psi2", nan), est.get("psi3", nan),
              est.get("psi4", nan), float(out.stuck), float(out.saturated),
              motor.q, motor.v, motor.friction if k else 0.0, abs(omega)))
+        stuck_samples += motor.stuck
         if k < n:
             plant.advance(period, out.current)
         if progress is not None and k % report_every == 0:
             progress(t)
     wall = time.perf_counter() - wall0
+    # The plant's own stuck test: LuGre's motor creeps while it sticks, so q' = 0 would miss it.
     return {"columns": rec.columns(), "wall_time_s": wall, "final_state": state,
-            "controller": ctrl, "period": period}
+            "controller": ctrl, "period": period, "stuck_time_s": stuck_samples * period}

@@ -78,7 +78,9 @@ def main(argv: list[str] | None = None) -> int:
         result = sim.run(scn, progress_printer(scn.duration, args.quiet))
         cols = result["columns"]
         report = summary(cols, result["period"])
-        report.update(wall_time_s=result["wall_time_s"], controller=scn.controller,
+        report.update(wall_time_s=result["wall_time_s"], stuck_time_s=result["stuck_time_s"],
+                      friction_model=scn.plant.motor.friction.model.kind,
+                      controller=scn.controller,
                       mode=scn.mode, preset=scn.preset, scenario=args.scenario,
                       control_period_s=result["period"])
         if args.record:

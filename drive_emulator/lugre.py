@@ -10,13 +10,14 @@ and F equals the static map. sigma1(v) = sigma1 exp(-(v / vd)^2) when ``sigma1_v
 set, as in "LuGre revisited" (Astrom, Canudas de Wit 2008), so the bristle damping acts in
 presliding only.
 
-Numerics. Over one plant step the velocity is taken constant at its new value; then z relaxes
-exponentially to its steady state and is integrated exactly, whatever sigma0 |v| h / g is. The
-friction over the step is that exact solution's mean, and it enters the momentum balance
-implicitly (the new velocity appears on both sides, linearly), so the stiff spring sigma0 and the
-damping sigma1 + sigma2 + B can never make the step unstable. The relaxation rate depends on |v|;
-it is taken from a predictor and then from the corrected velocity. There is no stick/slip
-switch: sticking is the bristle spring holding the load.
+Numerics. Over one plant step the velocity is held constant (between its old and new value, see
+:func:`step`); then z relaxes exponentially to its steady state and is integrated exactly,
+whatever sigma0 |v| h / g is. The friction over the step is that exact solution's mean, and it
+enters the momentum balance implicitly (the new velocity appears on both sides, linearly), so the
+stiff spring sigma0 and the damping sigma1 + sigma2 + B can never make the step unstable. The
+relaxation rate depends on |v|; it is taken from a predictor and then from the corrected
+velocity. Position moves with the held velocity, as z does, so presliding springs back exactly.
+There is no stick/slip switch: sticking is the bristle spring holding the load.
 """
 
 from __future__ import annotations
@@ -28,6 +29,8 @@ from typing import NamedTuple
 
 from sarcd.schema import option
 
+# Slower than this is stuck whatever the bristle does: a count (16384/rev) in 4 s.
+CREEP_VELOCITY = 1e-4  # rad/s
 # A g this small is "no Coulomb friction"; it keeps sigma0 |v| / g finite.
 G_FLOOR = 1e-9  # A
 
@@ -77,13 +80,14 @@ def damping(p: LugreParams, speed: float) -> float:
 
 
 def sticking(p: LugreParams, g: float, z: float, v: float) -> bool:
-    """More than half of the motion goes into the bristle (dz/dt / v > 1/2).
+    """More than half of the motion goes into the bristle (dz/dt / v > 1/2), or the motor
+    creeps slower than CREEP_VELOCITY.
 
     There is no exact zero velocity to count: while it sticks, the motor creeps in presliding
     (by 0.01 rad/s under the paper's PD). On the paper's PD run this counts 2.52 s stuck, where
     the static model is at exactly zero velocity for 2.21 s.
     """
-    return v == 0.0 or math.copysign(p.sigma0 * z, v) < 0.5 * g
+    return abs(v) < CREEP_VELOCITY or p.sigma0 * (z if v > 0.0 else -z) < 0.5 * g
 
 
 def bristle(p: LugreParams, g: float, sigma2: float, z: float, v: float, h: float) -> Bristle:
@@ -101,20 +105,26 @@ def step(p: LugreParams, level: Callable[[float, float], float], J: float, B: fl
          sigma2: float, q: float, v: float, z: float, i: float, h: float) -> Step:
     """Advance J v' = i - B v - F over h with the bristle integrated exactly.
 
-    ``level(q, speed)`` is g, the static map's magnitude (A). The mean friction of
-    :func:`bristle` is linear in the held velocity w, F = c0 + c1 w, so the implicit momentum
-    balance J (w - v) = h (i - B w - F) is solved for w in closed form; c1 > 0 always.
+    ``level(q, speed)`` is g, the static map's magnitude (A). The step holds the velocity at
+    u = theta w + (1 - theta) v between the old v and the new w. The mean friction of
+    :func:`bristle` is linear in u, F = c0 + c1 u with c1 > 0, so the momentum balance
+    J (w - v) = h (i - B u - F) is solved for u in closed form. theta = 1/2 (second order)
+    unless the damping is stiff for this step, h (B + c1) / J = s > 2; then theta = 1 - 1/s,
+    which damps the velocity in one step instead of letting it alternate.
     """
     s0 = p.sigma0
 
-    def solve(speed: float) -> float:
+    def solve(speed: float) -> tuple[float, float]:
         a = s0 * speed / max(level(q, speed), G_FLOOR)
         _, phi, psi = _relaxation(a * h)
         s1 = damping(p, speed)
         c0 = z * phi * (s0 - s1 * a)
-        c1 = s0 * h * psi + s1 * phi + sigma2
-        return (J * v + h * (i - c0)) / (J + h * (B + c1))
+        k = B + s0 * h * psi + s1 * phi + sigma2
+        theta = max(0.5, 1.0 - J / (h * k))
+        u = (J * v / theta + h * (i - c0)) / (J / theta + h * k)
+        return u, v + (u - v) / theta
 
-    w = solve(abs(solve(abs(v))))
-    b = bristle(p, level(q, abs(w)), sigma2, z, w, h)
-    return Step(q + h * w, w, b.z, b.friction)
+    u, _ = solve(abs(v))
+    u, w = solve(abs(u))
+    b = bristle(p, level(q, abs(u)), sigma2, z, u, h)
+    return Step(q + h * u, w, b.z, b.friction)

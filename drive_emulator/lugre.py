@@ -113,8 +113,9 @@ def step(p: LugreParams, level: Callable[[float, float], float], J: float, B: fl
     which damps the velocity in one step instead of letting it alternate.
     """
     s0 = p.sigma0
-
-    def solve(speed: float) -> tuple[float, float]:
+    speed = abs(v)
+    u = v
+    for _ in range(2):  # the predictor's speed, then the corrected one, sets the relaxation rate
         a = s0 * speed / max(level(q, speed), G_FLOOR)
         _, phi, psi = _relaxation(a * h)
         s1 = damping(p, speed)
@@ -122,9 +123,6 @@ def step(p: LugreParams, level: Callable[[float, float], float], J: float, B: fl
         k = B + s0 * h * psi + s1 * phi + sigma2
         theta = max(0.5, 1.0 - J / (h * k))
         u = (J * v / theta + h * (i - c0)) / (J / theta + h * k)
-        return u, v + (u - v) / theta
-
-    u, _ = solve(abs(v))
-    u, w = solve(abs(u))
-    b = bristle(p, level(q, abs(u)), sigma2, z, u, h)
-    return Step(q + h * u, w, b.z, b.friction)
+        speed = abs(u)
+    b = bristle(p, level(q, speed), sigma2, z, u, h)
+    return Step(q + h * u, v + (u - v) / theta, b.z, b.friction)

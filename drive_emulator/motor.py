@@ -12,6 +12,7 @@ the bristle holds the motor while it sticks.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -43,6 +44,7 @@ class Motor:
         model = params.friction.model
         self._lugre: lugre.LugreParams | None = model.params if model.kind == "lugre" else None
         self._lugre_friction = 0.0
+        self._level = functools.partial(level, params.friction)
 
     def _accel(self, q: float, v: float, i: float, s: float) -> float:
         p = self.p
@@ -58,10 +60,10 @@ class Motor:
         """Advance by h seconds with current i applied."""
         self.current = i
         if self._lugre is not None:
-            p, f = self.p, self.p.friction
+            p = self.p
             self.q, self.v, self.z, self._lugre_friction = lugre.step(
-                self._lugre, lambda q, speed: level(f, q, speed), p.J, p.B, f.k_vis,
-                self.q, self.v, self.z, i, h)
+                self._lugre, self._level, p.J, p.B, p.friction.k_vis, self.q, self.v, self.z,
+                i, h)
             return
         for _ in range(3):  # at most: slip to a stop, break away the other way
             h = self._step(h, i)

@@ -114,7 +114,6 @@ def step(p: LugreParams, level: Callable[[float, float], float], J: float, B: fl
     """
     s0 = p.sigma0
     speed = abs(v)
-    u = v
     for _ in range(2):  # the predictor's speed, then the corrected one, sets the relaxation rate
         a = s0 * speed / max(level(q, speed), G_FLOOR)
         _, phi, psi = _relaxation(a * h)

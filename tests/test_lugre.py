@@ -6,11 +6,13 @@ import itertools
 import math
 from dataclasses import replace
 
+import can
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from drive_emulator.config import EmulatorConfig
 from drive_emulator.friction import (
     FrictionModel,
     FrictionParams,
@@ -21,9 +23,11 @@ from drive_emulator.friction import (
 )
 from drive_emulator.lugre import G_FLOOR, LugreParams, bristle, step
 from drive_emulator.motor import Motor, MotorParams
+from drive_emulator.node import DriveNode
 from drive_emulator.plant import Plant
 from sarcd import config, sim
 from sarcd.schema import ConfigError, as_dict, build
+from tests.harness import PROTO, Spy, new_channel
 
 LUGRE = FrictionParams(model=FrictionModel("lugre", LugreParams()))
 FS = breakaway(LUGRE, 0.0)  # 1.668 A: beta2 = 0, so g does not depend on position
@@ -251,3 +255,32 @@ def test_static_hysteresis_with_lugre_is_rejected() -> None:
                                              "hysteresis": {"enabled": True}}}}}
     with pytest.raises(ConfigError, match="frictional lag"):
         config.from_dict(sim.Scenario, data, "t.yaml")
+
+
+@pytest.mark.parametrize(("kind", "counts"), [("static", (0, 0)), ("lugre", (2, 6))])
+def test_emulator_runs_either_model_and_shows_presliding(kind: str, counts: tuple) -> None:
+    """1 A held below breakaway: the static model does not move; LuGre preslides ~4 counts."""
+    data = {"plant": {"motor": {"friction": {"model": {"kind": kind}}}}}
+    cfg = config.from_dict(EmulatorConfig, data, "emulator.yaml")
+    ch = new_channel()
+    bus = can.Bus(interface="virtual", channel=ch)
+    spy = Spy(ch)
+    try:
+        node = DriveNode(bus, cfg)
+        for k in range(26):  # 0.5 s, the watchdog fed every 20 ms
+            fid, payload = PROTO.encode("CurrentCommand", {"Current": 1.0, "Counter": k,
+                                                           "Enable": 1})
+            node.handle(can.Message(arbitration_id=fid, data=payload, is_extended_id=False),
+                        0.02 * k)
+        fid, payload = PROTO.encode("Sync", {"Counter": 3})
+        node.handle(can.Message(arbitration_id=fid, data=payload, is_extended_id=False), 0.52)
+        fb = [v for n, v in spy.frames() if n == "DriveFeedback"][-1]
+    finally:
+        bus.shutdown()
+        spy.bus.shutdown()
+    assert counts[0] <= fb["Position"] <= counts[1]
+    if kind == "lugre":  # quasi-static presliding under 1 A, 4.0 counts
+        assert node.plant.motor.q == pytest.approx(-(FS / SIGMA0) * math.log(1.0 - 1.0 / FS),
+                                                   rel=0.1)
+    else:
+        assert node.plant.motor.q == 0.0

@@ -10,6 +10,8 @@ import pytest
 from drive_emulator.friction import FrictionParams, Hysteresis, breakaway, residual, slipping
 from drive_emulator.motor import Motor, MotorParams
 from drive_emulator.plant import Plant, PlantParams
+from sarcd import config, sim, trajectory
+from sarcd.units import position_from_counts
 
 FS = 1.5 + 0.35 * math.sin(0.5)  # breakaway level of the paper's plant (beta2 = 0)
 
@@ -52,6 +54,35 @@ def test_hysteresis_uses_deceleration_curve() -> None:
         FS - 0.2 * (1 - math.exp(-1.5)) + 7.5 * 0.3)
     assert slipping(p, 0.0, 0.3, decelerating=False) == pytest.approx(
         FS - 0.4 * (1 - math.exp(-3.0)) + 7.5 * 0.3)
+
+
+def curve_flips(speed_band: float) -> int:
+    """A 10 s sampled PD run of the paper's set-up with hysteresis: how often the plant swaps
+    between its accelerating and decelerating curves while moving."""
+    scn = sim.load_scenario("paper")
+    fr = scn.plant.motor.friction
+    fr = replace(fr, hysteresis=replace(fr.hysteresis, enabled=True, speed_band=speed_band))
+    scn = replace(scn, controller="pd",
+                  plant=replace(scn.plant, motor=replace(scn.plant.motor, friction=fr)))
+    plant, ctrl = Plant(scn.plant), config.make_controller(scn)
+    ref = trajectory.make(scn.trajectory)
+    state, motor, flips = ctrl.initial(), plant.motor, 0
+    for k in range(10000):
+        fb, t = plant.feedback(), 1e-3 * k
+        out = ctrl.step(state, t, position_from_counts(fb.counts, 16384), fb.velocity, ref(t))
+        state = out.state
+        for _ in range(20):
+            was = motor.decelerating
+            plant.advance(plant.h, out.current)
+            flips += motor.v != 0.0 and motor.decelerating != was
+    return flips
+
+
+def test_hysteresis_curves_do_not_flip_at_low_speed() -> None:
+    # 16 velocity reversals in 10 s: one switch to the decelerating curve per stroke. Switching
+    # on the sign of each step's acceleration (band 0) flipped 833 times.
+    assert curve_flips(0.01) <= 20
+    assert curve_flips(0.0) > 200
 
 
 def test_coasting_motor_stops_and_sticks_with_zero_current() -> None:

@@ -27,6 +27,13 @@ plant:
         enabled: false      # true: tau_e, T0 differ while decelerating
         tau_e_decel: 0.3    # A
         T0_decel: 20.0      # s/rad
+        speed_band: 0.01    # rad/s, curve switch only past this speed band
+      model:
+        kind: static        # static: the map above | lugre: dynamic friction whose steady
+                            # state is the map (hysteresis must then be off), with:
+        # sigma0: 1000.0      # A/rad, bristle stiffness (presliding 4 counts at breakaway)
+        # sigma1: 45.0        # A s/rad, bristle damping
+        # sigma1_velocity: 0.03   # rad/s, sigma1 fades as exp(-(v/vd)^2); null = constant
   encoder:
     counts_per_rev: 16384       # counts/rev
     velocity_bandwidth: 200.0   # rad/s

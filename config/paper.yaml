@@ -21,6 +21,12 @@ plant:
       beta: [0.35, 0.0, 0.5]   # A, 1/rad, rad: beta1 sin(beta2 q + beta3)
       hysteresis:
         enabled: false      # true: tau_e, T0 differ while decelerating
+      model:
+        kind: static        # static: the map above | lugre: dynamic friction whose steady
+                            # state is the map (sarc-sim --friction lugre), with:
+        # sigma0: 1000.0      # A/rad, bristle stiffness (presliding 4 counts at breakaway)
+        # sigma1: 45.0        # A s/rad, bristle damping
+        # sigma1_velocity: 0.03   # rad/s, sigma1 fades as exp(-(v/vd)^2); null = constant
   encoder:
     counts_per_rev: 16384       # counts/rev
     velocity_bandwidth: 200.0   # rad/s, drive-side type-3 tracking loop

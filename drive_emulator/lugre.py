@@ -42,7 +42,10 @@ class LugreParams:
     sigma0 = 1000 A/rad puts the steady bristle deflection g / sigma0 at 1.67e-3 rad, 4.3 counts
     of the 16384-count encoder at the default breakaway level (1.668 A): presliding the drive can
     see, a few counts, and still 60x smaller than the paper's 0.1 rad motion. sigma1 = 45 A s/rad
-    is the paper's sqrt(sigma0 J) choice for J = 2 (with B + k_vis, presliding damping ratio 0.7).
+    is the 1995 paper's sqrt(sigma0 J) for J = 2: with B + k_vis, a presliding damping ratio of
+    0.7. It fades above vd = 0.03 rad/s (creep under PD is 0.01 rad/s, the Stribeck velocity
+    1/T0 is 0.1): held constant, sigma1 dz/dt made friction overshoot to 4.8 A (2.9x breakaway)
+    as the paper's run leaves presliding at each reversal.
     """
 
     sigma0: float = option(1000.0, unit="A/rad", ge=1.0, le=1e8,
@@ -50,7 +53,7 @@ class LugreParams:
     sigma1: float = option(45.0, unit="A s/rad", ge=0.0, le=1e5,
                            doc="bristle damping")
     sigma1_velocity: float | None = option(
-        None, unit="rad/s", gt=0.0, le=100.0,
+        0.03, unit="rad/s", gt=0.0, le=100.0,
         doc="vd: damping sigma1 exp(-(v/vd)^2); null = constant sigma1")
 
 

@@ -41,8 +41,13 @@ def _pair(cols: Cols, actual: str, desired: str, ylabel: str, title: str, path: 
 
 
 def render(cols: Cols, outdir: str | Path, *, label: str = "SARC",
-           truth: dict[str, float] | None = None, pd_cols: Cols | None = None) -> list[Path]:
-    """Write the figures into ``outdir``; returns the files written."""
+           truth: dict[str, float] | None = None, pd_cols: Cols | None = None,
+           friction_loops: bool = False) -> list[Path]:
+    """Write the figures into ``outdir``; returns the files written.
+
+    ``friction_loops`` adds friction against velocity, for a dynamic friction model: its
+    presliding and frictional-lag loops.
+    """
     out = Path(outdir)
     out.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
@@ -109,7 +114,21 @@ def render(cols: Cols, outdir: str | Path, *, label: str = "SARC",
     ax.grid(alpha=0.3, which="both")
     ax.legend(loc="best")
     _save(fig, out / "tracking_error_log.png", written)
+    if friction_loops and _has(cols, "friction") and _has(cols, "qdot_true"):
+        _friction_velocity(cols, out / "fig11_friction_velocity.png", written)
     return written
+
+
+def _friction_velocity(cols: Cols, path: Path, written: list[Path]) -> None:
+    v, f = cols["qdot_true"][1:], cols["friction"][1:]  # the first sample has no friction yet
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for ax, mask, title in ((axes[0], slice(None), "whole run"),
+                            (axes[1], np.abs(v) < 0.1, "|q'| < 0.1 rad/s: presliding, lag")):
+        ax.plot(v[mask], f[mask], ".", ms=1.5, color="C0")
+        ax.set(xlabel="velocity q' (rad/s)", ylabel="friction (A)", title=title)
+        ax.grid(alpha=0.3)
+    fig.suptitle("Friction against velocity")
+    _save(fig, path, written)
 
 
 def _pd_figure(cols: Cols, path: Path, written: list[Path]) -> None:

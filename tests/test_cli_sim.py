@@ -59,3 +59,16 @@ def test_record_reader_names_bad_line(tmp_path: Path) -> None:
     f.write_text("t,qd,q,qdot,i\n0,0,0,0,0\n1,2,x,4,5\n")
     with pytest.raises(ValueError, match=r"x.csv:3"):
         read_csv(f)
+
+
+def test_lugre_run_reports_its_model_and_plots_friction_against_velocity(
+        tmp_path: Path) -> None:
+    js, figs = tmp_path / "r.json", tmp_path / "figs"
+    assert cli.main(["--friction", "lugre", "--controller", "pd", "--duration", "2", "--json",
+                     str(js), "--plot", str(figs), "--quiet"]) == 0
+    r = json.loads(js.read_text())
+    # The motor creeps while it sticks, yet the plant's own test counts it stuck.
+    assert r["friction_model"] == "lugre" and r["stuck_time_s"] > 0.3
+    assert (figs / "fig11_friction_velocity.png").stat().st_size > 10_000
+    assert cli.main(["--duration", "0.5", "--plot", str(tmp_path / "static"), "--quiet"]) == 0
+    assert not (tmp_path / "static" / "fig11_friction_velocity.png").exists()

@@ -10,6 +10,7 @@ from typing import Any
 
 from sarcd import plots, sim
 from sarcd.cli.common import EXIT_OK, EXIT_RUNTIME, EXIT_USAGE, Parser, setup_logging, write_json
+from sarcd.config import override
 from sarcd.metrics import summary
 from sarcd.record import write_csv
 from sarcd.schema import ConfigError
@@ -33,6 +34,8 @@ config/paper.yaml) and reports tracking error, estimates and current smoothness.
     p.add_argument("--preset", choices=("default", "paper"),
                    help="paper: safeguards off, as printed (shows the drift)")
     p.add_argument("--duration", type=float, metavar="S", help="simulated seconds")
+    p.add_argument("--friction", choices=("static", "lugre"),
+                   help="override the plant's friction model (that kind's default parameters)")
     p.add_argument("--json", metavar="FILE", help="write the figures as JSON ('-' = stdout)")
     p.add_argument("--record", metavar="FILE", help="write the time series as CSV")
     p.add_argument("--plot", metavar="DIR", help="write the paper's figures as PNG")
@@ -45,6 +48,10 @@ def apply_overrides(scn: sim.Scenario, args: Any) -> sim.Scenario:
         value = getattr(args, name)
         if value is not None:
             scn = replace(scn, **{name: value})
+    motor = scn.plant.motor
+    if args.friction is not None and args.friction != motor.friction.model.kind:
+        friction = override(motor.friction, "--friction", model={"kind": args.friction})
+        scn = replace(scn, plant=replace(scn.plant, motor=replace(motor, friction=friction)))
     return scn
 
 
@@ -89,8 +96,9 @@ def main(argv: list[str] | None = None) -> int:
             pd_cols = None
             if scn.controller == "sarc":
                 pd_cols = sim.run(replace(scn, controller="pd"))["columns"]
+            lugre = scn.plant.motor.friction.model.kind == "lugre"
             files = plots.render(cols, args.plot, label=scn.controller.upper(),
-                                 truth=truth(scn), pd_cols=pd_cols)
+                                 truth=truth(scn), pd_cols=pd_cols, friction_loops=lugre)
             log.info("wrote %d figures to %s", len(files), args.plot)
         if args.json:
             write_json(args.json, report)

@@ -38,6 +38,7 @@ class Motor:
         self.q = q0
         self.v = v0
         self.decelerating = False
+        self._hysteresis = params.friction.hysteresis.enabled
         self._turn_speed = 0.0  # the peak (accelerating) or trough (decelerating) speed so far
         self.current = 0.0
         self.z = 0.0  # LuGre's bristle deflection (rad)
@@ -84,7 +85,8 @@ class Motor:
         a2 = self._accel(q + h * v, vp, i, s)
         vn = v + 0.5 * h * (a1 + a2)
         if s * vn > 0.0:
-            self._track_acceleration(s * vn)
+            if self._hysteresis:
+                self._track_acceleration(s * vn)
             self.q = q + 0.5 * h * (v + vn)
             self.v = vn
             return 0.0
@@ -103,14 +105,13 @@ class Motor:
         of the acceleration alone swapped the curves every step.
         """
         band = self.p.friction.hysteresis.speed_band
-        if self.decelerating:
-            if speed > self._turn_speed + band:
-                self.decelerating = False
-            self._turn_speed = speed if not self.decelerating else min(self._turn_speed, speed)
+        if self.decelerating and speed > self._turn_speed + band:
+            self.decelerating, self._turn_speed = False, speed
+        elif not self.decelerating and speed < self._turn_speed - band:
+            self.decelerating, self._turn_speed = True, speed
         else:
-            if speed < self._turn_speed - band:
-                self.decelerating = True
-            self._turn_speed = speed if self.decelerating else max(self._turn_speed, speed)
+            extreme = min if self.decelerating else max
+            self._turn_speed = extreme(self._turn_speed, speed)
 
     @property
     def stuck(self) -> bool:

@@ -186,7 +186,8 @@ def test_plant_step_does_not_change_the_paper_run() -> None:
         out.append((np.array(q), np.array(f)))
     (q20, f20), (q100, f100) = out
     assert np.array_equal(q20, run["columns"]["q_true"])
-    assert np.max(np.abs(q20 - q100)) < 0.01 * np.ptp(q20)  # measured 3e-8 rad of 0.41
+    # Measured 1e-8 rad (of 0.41 travelled); a first-order step gave 1e-5, a 40th of a count.
+    assert np.max(np.abs(q20 - q100)) < 1e-6
     assert np.sqrt(np.mean((f20 - f100) ** 2)) < 0.01 * np.sqrt(np.mean(f20 ** 2))
     # The steady-state at sticking is held by the bristle, not by a switch: it does stick.
     assert run["stuck_time_s"] > 0.05
@@ -199,6 +200,22 @@ def test_pd_on_lugre_sticks_and_its_error_does_not_depend_on_the_plant_step() ->
            for r in runs]
     assert rms[1] == pytest.approx(rms[0], rel=0.01)
     assert runs[0]["stuck_time_s"] > 1.0 and runs[1]["stuck_time_s"] > 1.0
+
+
+def test_stiff_bristle_and_damping_at_a_coarse_step_settle_without_ringing() -> None:
+    # omega h = 1000 for the bristle (sigma0 1e8, J 1e-4) and h (B + sigma1) / J = 1e6 at 1 kHz:
+    # the exact motion rises monotonically to the sliding speed. Holding the velocity at the
+    # step's midpoint regardless (theta 1/2) overshot by 21 % and rang.
+    lp = LugreParams(sigma0=1e8, sigma1=1e5, sigma1_velocity=None)
+    fp = FrictionParams(beta=(0.0, 0.0, 0.0), model=FrictionModel("lugre", lp))
+    q = v = z = 0.0
+    vs = []
+    for _ in range(300):
+        q, v, z, _f = step(lp, lambda q, s: level(fp, q, s), 1e-4, 10.0, fp.k_vis, q, v, z,
+                           5.0, 1e-3)
+        vs.append(v)
+    assert np.all(np.diff(vs) >= 0.0)
+    assert 5.0 - 10.0 * v == pytest.approx(slipping(fp, q, v), rel=1e-3)
 
 
 @settings(max_examples=60, deadline=None)

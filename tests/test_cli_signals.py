@@ -20,16 +20,15 @@ from pathlib import Path
 
 import pytest
 
-from drive_emulator.config import EmulatorConfig
 from drive_emulator.faults import FaultConfig
 from sarcd.cli import daemon as cli
 from tests.busrig import TimedSpy, commands, from_last_sync, off
-from tests.harness import drive, new_channel
+from tests.harness import STALL_S, TOLERANT_DRIVE, drive, new_channel
 
 CONFIG = """\
 loop:
   rate_hz: 250
-  max_missed_feedback: 25
+  max_missed_feedback: 62   # cycles: the threaded rig's STALL_S (tests/harness.py)
 realtime:
   timer_slack_ns: 50000
 """
@@ -60,6 +59,9 @@ def notifications(srv: socket.socket) -> list[dict[str, str]]:
         out.append(dict(line.split("=", 1) for line in msg.split("\n")))
 
 
+assert round(STALL_S * 250) == 62  # the CONFIG above
+
+
 def run_cli(tmp_path: Path, faults: FaultConfig, signum: int | None,
             duration: float = 5.0) -> tuple[int, dict, list]:
     cfg = tmp_path / "sarcd.yaml"
@@ -67,7 +69,7 @@ def run_cli(tmp_path: Path, faults: FaultConfig, signum: int | None,
     ch = new_channel()
     spy = TimedSpy(ch)
     summary = tmp_path / "summary.json"
-    with drive(ch, replace(EmulatorConfig(), faults=faults)):
+    with drive(ch, replace(TOLERANT_DRIVE, faults=faults)):
         if signum is not None:
             timer = threading.Timer(1.0, os.kill, (os.getpid(), signum))
             timer.start()

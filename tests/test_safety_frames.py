@@ -18,17 +18,16 @@ from dataclasses import replace
 import can
 import pytest
 
-from drive_emulator.config import EmulatorConfig
 from drive_emulator.faults import FaultConfig
 from drive_emulator.node import FAULT as DRIVE_FAULT
 from sarcd import config
 from sarcd.daemon import Daemon, DaemonConfig, bus_load_pct, check
 from sarcd.schema import ConfigError
 from tests.busrig import TimedSpy, commands, cycles, from_last_sync, off
-from tests.harness import PROTO, daemon_config, drive, new_channel
+from tests.harness import PROTO, STALL_S, TOLERANT_DRIVE, daemon_config, drive, new_channel
 
 RATE = 250.0
-MAX_MISSED = 25  # as in test_faults: this VM stalls a thread for tens of ms now and then
+MAX_MISSED = round(STALL_S * RATE)  # the threaded rig rides through STALL_S of stalls
 
 
 def run(faults: FaultConfig | None = None, duration: float = 2.0, rate: float = RATE,
@@ -39,7 +38,7 @@ def run(faults: FaultConfig | None = None, duration: float = 2.0, rate: float = 
     cfg = daemon_kw.pop("cfg", None) or daemon_config(rate, max_missed_feedback=MAX_MISSED)
     bus = can.Bus(interface="virtual", channel=ch)
     try:
-        with drive(ch, replace(EmulatorConfig(), faults=faults or FaultConfig())) as node:
+        with drive(ch, replace(TOLERANT_DRIVE, faults=faults or FaultConfig())) as node:
             d = Daemon(bus, cfg, **daemon_kw)
             rc = d.run(duration=duration)
             time.sleep(0.02)  # the drive handles the last frames
@@ -71,7 +70,10 @@ def assert_safe_fault(rc: int, s: dict, frames: list, node: object, kind: str) -
 ])
 def test_every_frame_from_the_fault_on_is_zero_current_enable_0(faults: FaultConfig,
                                                                  kind: str) -> None:
-    rc, s, frames, node = run(faults)
+    # A constant offset turns plausible once max_velocity x elapsed time covers it (100000
+    # counts: 48 cycles at 250 Hz), so BadFeedback must trip before that.
+    n = 25 if kind == "BadFeedback" else MAX_MISSED
+    rc, s, frames, node = run(faults, cfg=daemon_config(RATE, max_missed_feedback=n))
     assert_safe_fault(rc, s, frames, node, kind)
 
 

@@ -164,7 +164,11 @@ def test_a_non_finite_estimate_trips_non_finite(monkeypatch: pytest.MonkeyPatch)
     assert_safe_fault(rc, s, frames, node, "NonFinite")
     enabled = [c for c in commands(frames) if c["Enable"] == 1]
     assert all(math.isfinite(c["Current"]) for c in enabled)
-    assert 0.8 * RATE - 2 <= len(enabled) <= 0.8 * RATE + 1  # from t = 0.8 s of Running
+    # Every Running cycle but the fault's own sent Enable 1; the fault came at t = 0.8 s of
+    # Running, counted in slots (a stalled machine skips some; skipped_slots also counts those
+    # before Running).
+    assert len(enabled) == s["cycles"] - 1
+    assert s["cycles"] <= 0.8 * RATE + 1 <= s["cycles"] + s["skipped_slots"]
 
 
 def test_reload_keeps_the_adaptation_state_on_the_bus() -> None:

@@ -5,8 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from drive_emulator.faults import FaultConfig
-from drive_emulator.plant import PlantParams
 from sarcd.config import BusConfig
+from sarcd.plant.plant import PlantParams
 from sarcd.rt import RealtimeConfig
 from sarcd.schema import option
 

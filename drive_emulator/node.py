@@ -18,7 +18,7 @@ import can
 
 from drive_emulator.config import EmulatorConfig
 from drive_emulator.faults import Injector
-from drive_emulator.plant import Plant
+from sarcd.plant.plant import Plant
 from sarcd.protocol import FrameError, Protocol
 from sarcd.rt import freeze_heap
 

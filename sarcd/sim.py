@@ -1,6 +1,6 @@
 """Offline closed loop: plant + sampler + law, no bus, as fast as the CPU allows.
 
-The plant comes from ``drive_emulator`` and the law from ``sarcd.control``: the same code the
+The plant comes from ``sarcd.plant`` and the law from ``sarcd.control``: the same code the
 emulator node and the daemon run, so any difference between them is the bus's.
 """
 
@@ -13,10 +13,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from drive_emulator.friction import residual
-from drive_emulator.plant import Plant, PlantParams
 from sarcd import config, trajectory
 from sarcd.config import CONFIG_DIR, LawConfig
+from sarcd.plant.friction import residual
+from sarcd.plant.plant import Plant, PlantParams
 from sarcd.record import Recorder
 from sarcd.schema import option
 from sarcd.units import position_from_counts

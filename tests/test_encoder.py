@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from drive_emulator.encoder import EncoderParams, VelocityTracker, counts
+from sarcd.plant.encoder import EncoderParams, VelocityTracker, counts
 from sarcd.units import position_from_counts
 
 

@@ -7,9 +7,9 @@ from dataclasses import replace
 
 import pytest
 
-from drive_emulator.friction import FrictionParams, Hysteresis, breakaway, residual, slipping
-from drive_emulator.motor import Motor, MotorParams
-from drive_emulator.plant import Plant, PlantParams
+from sarcd.plant.friction import FrictionParams, Hysteresis, breakaway, residual, slipping
+from sarcd.plant.motor import Motor, MotorParams
+from sarcd.plant.plant import Plant, PlantParams
 
 FS = 1.5 + 0.35 * math.sin(0.5)  # breakaway level of the paper's plant (beta2 = 0)
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from drive_emulator.friction import FrictionParams, breakaway, slipping
+from sarcd.plant.friction import FrictionParams, breakaway, slipping
 from sarcd.schema import option
 
 

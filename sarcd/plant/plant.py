@@ -5,8 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from drive_emulator.encoder import EncoderParams, VelocityTracker, counts
-from drive_emulator.motor import Motor, MotorParams
+from sarcd.plant.encoder import EncoderParams, VelocityTracker, counts
+from sarcd.plant.motor import Motor, MotorParams
 from sarcd.schema import option
 
 

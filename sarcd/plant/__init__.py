@@ -1,0 +1,1 @@
+"""The physics: DC motor, friction, encoder and plant; pure code, no bus, CLI or daemon."""

@@ -26,6 +26,7 @@ log = logging.getLogger("drive-emulator")
 
 DISABLED, ENABLED, FAULT = 0, 1, 2
 FAULT_NONE, FAULT_TIMEOUT, FAULT_OVERCURRENT, FAULT_ENCODER = 0, 1, 2, 3
+SYNC_EVERY_NODE = 0  # the node field of the one Sync that serves every drive
 
 
 class DriveNode:
@@ -78,7 +79,7 @@ class DriveNode:
         except FrameError as exc:
             self.counts[f"bad_{exc.kind}"] += 1
             return
-        if node != self.proto.node_id:
+        if node != self.proto.node_id and not (name == "Sync" and node == SYNC_EVERY_NODE):
             self.counts["other_node"] += 1
             return
         if name == "Sync":

@@ -42,15 +42,14 @@ def read_yaml(path: str | Path) -> Any:
 
 
 def from_dict(cls: type[C], data: Any, source: str) -> C:
-    """Build a top-level config; the tagged ``trajectory`` section is parsed by its kind."""
+    """Build a top-level config. A class with an ``expand(data, source)`` hook first fills in
+    what its sections inherit from the top level (sarcd's ``axes:``)."""
     if data is None:
         data = {}
     if not isinstance(data, dict):
         raise ConfigError(source, "", "expected a mapping at the top level")
-    data = dict(data)
-    traj = trajectory.parse(data.pop("trajectory"), source) if "trajectory" in data else None
-    cfg = build(cls, data, source)
-    return replace(cfg, trajectory=traj) if traj is not None else cfg  # type: ignore[type-var]
+    expand = getattr(cls, "expand", None)
+    return build(cls, expand(data, source) if expand is not None else data, source)
 
 
 def load(cls: type[C], path: str | Path) -> C:

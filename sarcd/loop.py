@@ -7,9 +7,12 @@ ros2_control policy), so a stall cannot turn into a burst of commands on the bus
 
 from __future__ import annotations
 
+import logging
 import math
 import time
+from collections import Counter
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -94,3 +97,22 @@ class Deadlines:
             return True
         self.k = nxt
         return False
+
+
+class RateLimitedLog:
+    """At most one line per kind per interval, with the count of what was held back."""
+
+    def __init__(self, interval: float, clock: Callable[[], float], log: logging.Logger) -> None:
+        self.interval, self.clock, self.log = interval, clock, log
+        self.last: dict[str, float] = {}
+        self.held: Counter[str] = Counter()
+
+    def warn(self, kind: str, msg: str, *args: Any) -> None:
+        now = self.clock()
+        if now - self.last.get(kind, -math.inf) >= self.interval:
+            extra = f" ({self.held[kind]} more since last report)" if self.held[kind] else ""
+            self.log.warning(msg + extra, *args)
+            self.last[kind] = now
+            self.held[kind] = 0
+        else:
+            self.held[kind] += 1

@@ -3,7 +3,8 @@
 ``dbc/sarcd.dbc`` is read once with cantools; from its signal definitions a shift-and-mask codec
 is derived (cantools' own encode/decode costs tens of microseconds a frame, too much at 1 kHz).
 ``tests/test_protocol.py`` proves the two identical. Frame IDs are a function code plus the axis
-node id in the low 4 bits; the DBC holds node 1.
+node id in the low 4 bits; the DBC holds node 1, except for a message it gives node field 0
+(Sync): that one frame is for every node.
 """
 
 from __future__ import annotations
@@ -58,13 +59,14 @@ class MessageCodec:
         self.name = name
         self.base_id = base_id
         self.function = base_id & ~NODE_MASK
+        self.every_node = base_id & NODE_MASK == 0  # one frame for all nodes (Sync)
         self.length = length
         self.signals = signals
         self.comment = comment
         self.by_name = {s.name: s for s in signals}
 
     def frame_id(self, node: int) -> int:
-        return self.function | node
+        return self.function if self.every_node else self.function | node
 
     def encode(self, values: Mapping[str, float]) -> bytes:
         """Pack physical values; every signal must be given, finite and in its DBC range."""

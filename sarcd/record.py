@@ -10,9 +10,13 @@ q_true (rad), qdot_true (rad/s), friction (A), omega_abs (A, |residual| of eq. 1
 from __future__ import annotations
 
 import csv
+import math
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
+
+from sarcd.control.base import Output, Reference
 
 COLUMNS = ("t", "qd", "qd_dot", "q", "qdot", "i", "e", "r", "rho_hat", "J_hat",
            "B_plus_kvis_hat", "tau_st_hat", "psi1", "psi2", "psi3", "psi4", "stuck", "saturated",
@@ -20,6 +24,18 @@ COLUMNS = ("t", "qd", "qd_dot", "q", "qdot", "i", "e", "r", "rho_hat", "J_hat",
 
 ESTIMATE_COLUMNS = {"J": "J_hat", "B_plus_kvis": "B_plus_kvis_hat", "tau_st": "tau_st_hat",
                     "psi1": "psi1", "psi2": "psi2", "psi3": "psi3", "psi4": "psi4"}
+
+
+NO_TRUTH = (math.nan,) * 4  # q_true, qdot_true, friction, omega_abs: only a simulator knows
+
+
+def row(t: float, ref: Reference, q: float, qdot: float, out: Output,
+        est: Mapping[str, float], truth: tuple[float, ...] = NO_TRUTH) -> tuple[float, ...]:
+    """One cycle's row in COLUMNS order, for the simulator and the daemon alike; an estimate
+    the law does not have is NaN."""
+    return (t, ref.q, ref.v, q, qdot, out.current, out.e, out.r, out.rho,
+            *[est.get(k, math.nan) for k in ESTIMATE_COLUMNS], float(out.stuck),
+            float(out.saturated), *truth)
 
 
 class Recorder:

@@ -73,6 +73,9 @@ def _number(raw: Any, kind: type, source: str, key: str) -> float | int:
 
 def _convert(tp: Any, raw: Any, meta: Mapping[str, Any], source: str, key: str) -> Any:
     origin = typing.get_origin(tp)
+    parse = getattr(tp, "from_config", None)
+    if parse is not None:  # a kind-tagged section: the kind picks the schema of the rest
+        return parse(raw, source, key)
     if dataclasses.is_dataclass(tp):
         return build(tp, raw, source, key)
     if origin in (typing.Union, types.UnionType):

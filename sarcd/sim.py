@@ -6,7 +6,6 @@ emulator node and the daemon run, so any difference between them is the bus's.
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -17,7 +16,7 @@ from sarcd import config, trajectory
 from sarcd.config import CONFIG_DIR, LawConfig
 from sarcd.plant.friction import residual
 from sarcd.plant.plant import Plant, PlantParams
-from sarcd.record import Recorder
+from sarcd.record import Recorder, row
 from sarcd.schema import option
 from sarcd.units import position_from_counts
 
@@ -57,7 +56,6 @@ def run(scn: Scenario, progress: Callable[[float], None] | None = None) -> dict[
     state = ctrl.initial()
     step = ctrl.step
     estimates = ctrl.estimates
-    nan = math.nan
     report_every = max(1, n // 20)
     wall0 = time.perf_counter()
     for k in range(n + 1):
@@ -72,11 +70,8 @@ def run(scn: Scenario, progress: Callable[[float], None] | None = None) -> dict[
         state = out.state
         est = estimates(state)
         omega = residual(friction, tau_e_hat, t0_hat, motor.q, motor.v)
-        add((t, ref.q, ref.v, q, qdot, out.current, out.e, out.r, out.rho,
-             est.get("J", nan), est.get("B_plus_kvis", nan), est.get("tau_st", nan),
-             est.get("psi1", nan), est.get("psi2", nan), est.get("psi3", nan),
-             est.get("psi4", nan), float(out.stuck), float(out.saturated),
-             motor.q, motor.v, motor.friction if k else 0.0, abs(omega)))
+        add(row(t, ref, q, qdot, out, est,
+                (motor.q, motor.v, motor.friction if k else 0.0, abs(omega))))
         if k < n:
             plant.advance(period, out.current)
         if progress is not None and k % report_every == 0:

@@ -62,6 +62,10 @@ class TrajectorySpec:
     kind: str
     params: Any
 
+    @classmethod
+    def from_config(cls, data: Any, source: str, prefix: str) -> TrajectorySpec:
+        return parse(data, source, prefix)
+
 
 def parse(data: Any, source: str = "<config>", prefix: str = "trajectory") -> TrajectorySpec:
     if not isinstance(data, Mapping):

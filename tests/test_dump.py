@@ -59,7 +59,7 @@ SAMPLES = {
 def test_every_dbc_message_decodes_with_units_and_labels(name: str) -> None:
     fid, data = PROTO.encode(name, SAMPLES[name])
     d = decode(PROTO, can.Message(arbitration_id=fid, data=data, is_extended_id=False))
-    assert d.error is None and d.name == name and d.node == 1
+    assert d.error is None and d.name == name and d.node == (0 if name == "Sync" else 1)
     for k, v in SAMPLES[name].items():
         assert d.values[k] == pytest.approx(v, abs=1e-9)
     sig = PROTO.db.get_message_by_name(name)
@@ -168,7 +168,7 @@ def test_stats_count_rates_and_bus_load(session) -> None:
     p = run(str(path), "--quiet", "--stats", "--json", "--bitrate", "500000")
     assert p.returncode == 0, p.stderr
     st = json.loads(p.stdout)["stats"]
-    sync = st["messages"]["Sync[1]"]
+    sync = st["messages"]["Sync[0]"]
     # Every cycle sends one Sync; WaitFeedback and skipped slots account for the rest.
     assert sync["count"] >= summary["cycles"]
     assert sync["rate_hz"] == pytest.approx(500, rel=0.05)
@@ -183,7 +183,7 @@ def test_stats_count_rates_and_bus_load(session) -> None:
     assert st["messages"]["DriveFeedback[1]"]["counter_lost"] <= \
         summary["missed_feedback"] + summary["skipped_slots"]
     text = run(str(path), "--quiet", "--stats").stdout
-    assert "Sync[1]" in text and "bus load" in text
+    assert "Sync[0]" in text and "bus load" in text
 
 
 def test_frame_bits_include_stuffing() -> None:
@@ -207,7 +207,7 @@ def test_stats_counter_gaps() -> None:
         fid, data = PROTO.encode("Sync", {"Counter": c})
         st.add(decode(PROTO, can.Message(timestamp=k * 1e-3, arbitration_id=fid, data=data,
                                          is_extended_id=False)))
-    m = st.report()["messages"]["Sync[1]"]
+    m = st.report()["messages"]["Sync[0]"]
     assert m["counter_gaps"] == 2 and m["counter_lost"] == 2
 
 
@@ -252,9 +252,9 @@ def test_live_capture_with_stats(capsys: pytest.CaptureFixture, tmp_path: Path) 
     out = capsys.readouterr().out.splitlines()
     frames = [ln for ln in out if ln.startswith("(")]
     assert len(frames) > 500  # 500 Hz, two messages, a second
-    assert all(" Sync node 1: Counter=" in ln or " DriveFeedback node 1: " in ln
+    assert all(" Sync node 0: Counter=" in ln or " DriveFeedback node 1: " in ln
                for ln in frames)
-    assert any(ln.startswith("Sync[1]") for ln in out)  # the --stats table at the end
+    assert any(ln.startswith("Sync[0]") for ln in out)  # the --stats table at the end
     logged = (tmp_path / "live.log").read_text().splitlines()
     assert [ln.split("  ")[0] for ln in frames] == logged
 

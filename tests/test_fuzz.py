@@ -43,7 +43,7 @@ def test_every_encodable_value_round_trips(mv: tuple[str, dict[str, float]]) -> 
     name, values = mv
     fid, data = PROTO.encode(name, values)
     got_name, node, got = PROTO.decode(fid, data)
-    assert (got_name, node) == (name, 1)
+    assert (got_name, node) == (name, 0 if name == "Sync" else 1)  # Sync: every node
     for s in PROTO[name].signals:
         assert got[s.name] == pytest.approx(values[s.name], abs=s.scale / 2)
     assert PROTO.db.decode_message(fid, data, decode_choices=False) == pytest.approx(got)

@@ -112,15 +112,15 @@ def test_candump_capture_is_decoded_and_replayed(tmp_path: Path) -> None:
     st = r["stats"]
     assert st["errors"] == {}  # every frame of the session is in the DBC
     s = r["summary"]
-    assert st["messages"]["Sync[1]"]["count"] >= s["cycles"]
+    assert st["messages"]["Sync[0]"]["count"] >= s["cycles"]
     assert st["messages"]["CurrentCommand[1]"]["count"] >= s["cycles"]
     assert st["messages"]["DriveFeedback[1]"]["count"] >= s["cycles"] - s["missed_feedback"]
     # The rate sarcdump measures is the rate sarcd ran at. Under TCG that falls below
     # VCAN_RATE whenever the guest overruns (one CI run: 28 of 74 cycles, 37 Hz), so the check
     # is against the daemon's own count, not the nominal rate.
-    assert st["messages"]["Sync[1]"]["rate_hz"] == pytest.approx(
+    assert st["messages"]["Sync[0]"]["rate_hz"] == pytest.approx(
         (s["cycles"] - 1) / s["duration_s"], rel=0.1)
-    assert st["messages"]["Sync[1]"]["rate_hz"] <= VCAN_RATE * 1.05
+    assert st["messages"]["Sync[0]"]["rate_hz"] <= VCAN_RATE * 1.05
     # canplayer accepted sarcdump's --log and put the same frames back on vcan0.
     assert r["canplayer_rc"] == 0, r["canplayer_stderr"]
     sent = [(m.arbitration_id, bytes(m.data)) for m in read_log(r["sarcdump_log"])]

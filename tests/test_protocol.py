@@ -28,7 +28,8 @@ def test_dbc_has_the_named_messages_within_classic_can() -> None:
     assert set(NAMES) <= set(P.messages)
     for m in P.db.messages:
         assert m.length <= 8 and not m.is_extended_frame
-        assert m.frame_id & 0xF == 1  # the DBC shows node 1
+        # The DBC shows node 1; the one Sync per cycle is for every node (node field 0).
+        assert m.frame_id & 0xF == (0 if m.name == "Sync" else 1)
 
 
 @pytest.mark.parametrize("name", NAMES)

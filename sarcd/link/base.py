@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 
@@ -53,6 +53,11 @@ class Link(ABC):
         self.nodes = tuple(nodes)
         self.bad_frames: Counter[str] = Counter()  # ignored frames, by kind
         self.send_errors = 0
+        self.drive_status: dict[int, dict[str, float]] = {}  # latest drive report, by node
+
+    def receive_ids(self) -> list[int]:
+        """The frame IDs the daemon must receive: its kernel receive filters."""
+        return sorted({f.can_id for f in self.frames() if f.rx})
 
     @abstractmethod
     def frames(self) -> list[FrameSpec]:
@@ -76,6 +81,12 @@ class Link(ABC):
     @abstractmethod
     def command(self, node: int, current: float, enable: bool) -> None:
         """The node's set-point for this cycle (the law's current, A; the link converts)."""
+
+    def heartbeat(self, node: int, state: int, fault: int, overruns: int,
+                  estimates: Mapping[str, float]) -> None:
+        """The controller's low-rate status for the node, where the profile has a frame for
+        it (``state`` and ``fault`` are the ControllerState and ControllerFault codes)."""
+        return None
 
     @abstractmethod
     def disarm(self) -> None:

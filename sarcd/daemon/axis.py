@@ -1,0 +1,126 @@
+"""One axis: its law, reference, feedback checks, safety counters, record and summary.
+
+``update`` turns the cycle's sample (or its absence) into this cycle's current, or raises
+AxisFaultError; the daemon then stops every axis. No bus, no clock: the link and the loop do that.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Callable
+from typing import Any
+
+from sarcd import config, trajectory
+from sarcd.control import Controller
+from sarcd.daemon.settings import AxisConfig
+from sarcd.link.base import Sample
+from sarcd.loop import Histogram
+from sarcd.metrics import summary as record_summary
+from sarcd.record import Recorder, row
+
+Warn = Callable[..., None]
+
+
+class AxisFaultError(Exception):
+    def __init__(self, kind: str, detail: str) -> None:
+        self.kind, self.detail = kind, detail
+        super().__init__(f"{kind}: {detail}")
+
+
+class Axis:
+    def __init__(self, cfg: AxisConfig, period: float, max_missed: int, keep: int | None,
+                 warn: Warn) -> None:
+        self.cfg = cfg
+        self.node = cfg.node_id
+        self.period = period
+        self.max_missed = max_missed
+        self.warn = warn
+        self.ctrl: Controller = config.make_controller(cfg)
+        self.ref_of = trajectory.make(cfg.trajectory)
+        self.law_state = self.ctrl.initial()
+        self.last_current = 0.0
+        self.consecutive_missed = 0
+        self.consecutive_bad = 0
+        self.missed_feedback = 0
+        self.last_good: tuple[int, float] | None = None  # (cycle, q) of the last good sample
+        self.cycles = 0
+        self.bad_frames: Counter[str] = Counter()
+        self.fault: str | None = None
+        self.latency = Histogram()
+        self.recorder = Recorder(maxlen=keep)
+        # Two counts of slack in the position-step test: quantisation at both ends.
+        self._slack = 2 * 2 * math.pi / cfg.counts_per_rev
+
+    def reconfigure(self, cfg: AxisConfig) -> None:
+        """New gains at a cycle boundary; the adaptation state is kept."""
+        self.cfg = cfg
+        self.ctrl = config.make_controller(cfg)
+
+    def update(self, k: int, t: float, sample: Sample | None) -> tuple[float, bool]:
+        """This cycle's current and whether it comes from a fresh law step (else held)."""
+        self.cycles += 1
+        if sample is None:
+            self.missed_feedback += 1
+            self.consecutive_missed += 1
+            if self.consecutive_missed >= self.max_missed:
+                raise AxisFaultError("FeedbackLost", f"{self.consecutive_missed} cycles without "
+                                                "feedback")
+            self.warn(f"missed{self.node}", "node %d: no feedback for cycle %d, holding "
+                      "%.3f A", self.node, k & 0xFF, self.last_current)
+            return self.last_current, False
+        self.consecutive_missed = 0
+        if not self.plausible(k, sample):
+            self.bad_frames["implausible"] += 1
+            self.consecutive_bad += 1
+            if self.consecutive_bad >= self.max_missed:
+                raise AxisFaultError("BadFeedback", f"{self.consecutive_bad} implausible feedbacks "
+                                               "in a row")
+            self.warn(f"implausible{self.node}", "node %d: implausible feedback in cycle %d "
+                      "(position %.4f rad, velocity %.3f rad/s), holding %.3f A", self.node,
+                      k & 0xFF, sample.q, sample.qdot, self.last_current)
+            return self.last_current, False
+        self.consecutive_bad = 0
+        self.last_good = (k, sample.q)
+        if sample.fault is not None:
+            raise AxisFaultError(*sample.fault)
+        ref = self.ref_of(t)
+        out = self.ctrl.step(self.law_state, t, sample.q, sample.qdot, ref)
+        est = self.ctrl.estimates(out.state)
+        if not (math.isfinite(out.current) and all(map(math.isfinite, est.values()))):
+            raise AxisFaultError("NonFinite", f"law produced current {out.current}, "
+                                              f"estimates {est}")
+        self.law_state = out.state
+        self.last_current = out.current
+        self.recorder.add(row(t, ref, sample.q, sample.qdot, out, est))
+        return out.current, True
+
+    def plausible(self, k: int, sample: Sample) -> bool:
+        vmax = self.cfg.max_velocity
+        if abs(sample.qdot) > vmax:
+            return False
+        if self.last_good is None:
+            return True
+        k0, q0 = self.last_good
+        return abs(sample.q - q0) <= vmax * (k - k0) * self.period + self._slack
+
+    def warm_up(self) -> None:
+        """Run the law once per cycle for a few cycles, results discarded: a first call pays
+        for page faults and lazy set-up (11 ms against 0.5 ms in the emulated CI guest)."""
+        state = self.ctrl.initial()
+        for k in range(20):
+            ref = self.ref_of(k * self.period)
+            state = self.ctrl.step(state, k * self.period, ref.q, ref.v, ref).state
+            self.ctrl.estimates(state)
+
+    def summary(self) -> dict[str, Any]:
+        """This axis's figures: the record's error windows and estimates, and its counters."""
+        out: dict[str, Any] = record_summary(self.recorder.columns(), self.period) \
+            if len(self.recorder) else {}
+        out.pop("stuck_time_s", None)
+        out.update({"node_id": self.node, "cycles": self.cycles,
+                    "missed_feedback": self.missed_feedback,
+                    "bad_frames": dict(self.bad_frames), "fault": self.fault,
+                    "latency_us": self.latency.summary(),
+                    "controller": self.cfg.controller})
+        return out

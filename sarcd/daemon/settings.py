@@ -1,0 +1,132 @@
+"""sarcd.yaml: the bus, the loop, and one or more axes; the checks that need several keys."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from typing import Any
+
+from sarcd import config
+from sarcd.busstats import worst_case_bits
+from sarcd.link.base import FrameSpec
+from sarcd.link.native import native_frames
+from sarcd.protocol import Protocol
+from sarcd.rt import RealtimeConfig
+from sarcd.schema import ConfigError, option
+
+
+@dataclass(frozen=True)
+class DriveLimits:
+    """What sarcd trusts of one drive's feedback (the top-level keys, and each axis's)."""
+
+    counts_per_rev: int = option(16384, unit="counts/rev", ge=4, le=2**24,
+                                 doc="the drive's encoder resolution")
+    max_velocity: float = option(
+        200.0, unit="rad/s", gt=0.0,
+        doc="feedback implying a faster motion (its velocity, or its position step since the "
+            "last good sample) is implausible: counted, held like a missed one, and "
+            "max_missed_feedback in a row trip BadFeedback")
+
+
+@dataclass(frozen=True)
+class AxisConfig(DriveLimits, config.LawConfig):
+    """One entry of ``axes:``. A key it does not give takes the top level's value."""
+
+    node_id: int = option(1, ge=0, le=15, doc="the axis's node id, the low 4 bits of its IDs")
+
+
+# The top-level keys an entry of ``axes:`` inherits when it does not give them.
+INHERITED = tuple(f.name for f in fields(AxisConfig) if f.name != "node_id")
+
+
+@dataclass(frozen=True)
+class DaemonConfig(DriveLimits, config.LawConfig):
+    bus: config.BusConfig = option(config.BusConfig(), doc="CAN bus")
+    loop: config.LoopConfig = option(config.LoopConfig(), doc="control loop timing")
+    realtime: RealtimeConfig = option(RealtimeConfig(), doc="scheduling, memory locking")
+    keep_seconds: float = option(120.0, unit="s", gt=0.0,
+                                 doc="history kept in memory for the summary when not "
+                                     "recording to a file (bounded for long runs)")
+    axes: tuple[AxisConfig, ...] = option(
+        (), doc="several axes on the bus, one entry each (node_id, law, gains, trajectory, "
+                "encoder); empty = one axis, node bus.node_id, from the top-level keys")
+
+    @staticmethod
+    def expand(data: dict[str, Any], source: str) -> dict[str, Any]:
+        """Each ``axes:`` entry over the top-level keys it does not give."""
+        entries = data.get("axes")
+        if not isinstance(entries, list):
+            return data
+        base = {k: data[k] for k in INHERITED if k in data}
+        for n, entry in enumerate(entries):
+            if isinstance(entry, dict) and "node_id" not in entry:
+                raise ConfigError(source, f"axes[{n}].node_id", "required key is missing")
+        return {**data, "axes": [{**base, **e} if isinstance(e, dict) else e for e in entries]}
+
+    def __post_init__(self) -> None:
+        nodes = [a.node_id for a in self.axes]
+        dup = sorted({n for n in nodes if nodes.count(n) > 1})
+        if dup:
+            raise ValueError(f"axes: node_id {', '.join(map(str, dup))} given twice")
+
+
+def axes_of(cfg: DaemonConfig) -> tuple[AxisConfig, ...]:
+    """The axes the daemon drives: ``axes:``, or the top level as node bus.node_id."""
+    if cfg.axes:
+        return cfg.axes
+    return (AxisConfig(node_id=cfg.bus.node_id, **{k: getattr(cfg, k) for k in INHERITED}),)
+
+
+def link_frames(cfg: DaemonConfig, proto: Protocol | None = None) -> list[FrameSpec]:
+    return native_frames(proto or Protocol(), [a.node_id for a in axes_of(cfg)],
+                         cfg.loop.status_rate_hz)
+
+
+def bus_load_pct(cfg: DaemonConfig, proto: Protocol | None = None) -> float:
+    """Worst-case share of the bitrate taken by every frame of every axis (control frames per
+    cycle, heartbeats at their rates), with the frame lengths the DBC gives."""
+    bits = sum(worst_case_bits(f.dlc) * (f.per_cycle * cfg.loop.rate_hz + f.rate_hz)
+               for f in link_frames(cfg, proto))
+    return 100.0 * bits / (cfg.bus.bitrate or 1_000_000)
+
+
+def check(cfg: DaemonConfig, source: str) -> None:
+    """What the per-key schema cannot see: the rate of every axis against the bitrate."""
+    load = bus_load_pct(cfg)
+    if load > cfg.bus.max_load_pct:
+        n = len(axes_of(cfg))
+        raise ConfigError(source, "loop.rate_hz",
+                          f"{n} {'axis' if n == 1 else 'axes'} at {cfg.loop.rate_hz:g} Hz "
+                          f"need up to {load:.0f}% of {cfg.bus.bitrate or 1_000_000} bit/s, "
+                          f"above bus.max_load_pct {cfg.bus.max_load_pct:g}%; lower the rate, "
+                          "drive fewer axes or raise the bitrate")
+
+
+# What a reload may change at a cycle boundary: the law's gains and limits. Everything else
+# shapes the bus, the schedule or the meaning of the estimates, and needs a restart.
+RELOADABLE = ("sarc", "pd")
+
+
+class ReloadError(ValueError):
+    pass
+
+
+def reload_changes(old: DaemonConfig, new: DaemonConfig) -> list[str]:
+    """The reloadable sections that differ; ReloadError names a change that needs a restart."""
+    fixed = [f.name for f in fields(DaemonConfig) if f.name not in (*RELOADABLE, "axes") and
+             getattr(old, f.name) != getattr(new, f.name)]
+    if len(old.axes) != len(new.axes):
+        fixed.append("axes")
+    if fixed:
+        raise ReloadError(f"{', '.join(fixed)} changed; that needs a restart")
+    changed = []
+    for prefix, a, b in [("", old, new)] + [(f"axes[{n}].", x, y) for n, (x, y) in
+                                            enumerate(zip(old.axes, new.axes, strict=True))]:
+        moved = [f.name for f in fields(AxisConfig) if hasattr(a, f.name) and
+                 f.name not in RELOADABLE and getattr(a, f.name) != getattr(b, f.name)]
+        if moved:
+            raise ReloadError(f"{prefix}{', '.join(moved)} changed; that needs a restart")
+        if a.sarc.initial != b.sarc.initial:
+            raise ReloadError(f"{prefix}sarc.initial changed; initial estimates apply only at "
+                              "start")
+        changed += [prefix + name for name in RELOADABLE if getattr(a, name) != getattr(b, name)]
+    return changed

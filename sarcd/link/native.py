@@ -1,0 +1,176 @@
+"""The ``native`` profile: sarcd's own DBC frames (``dbc/sarcd.dbc``).
+
+Per cycle: one Sync for every node, each drive's DriveFeedback echoing its counter, then each
+node's CurrentCommand. The counter echo is how this profile judges freshness; it stays in here.
+A drive's fault reaches the daemon from its feedback bits (in the sample) or from its
+DriveStatus heartbeat (a LinkError, once the node has been enabled).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+import can
+
+from sarcd.link.base import FrameSpec, Link, LinkError, Sample
+from sarcd.protocol import FrameError, Protocol, SignalCodec
+from sarcd.states import DriveFault, DriveState
+from sarcd.units import position_from_counts
+
+BROADCAST = 0  # the node field of the Sync: every drive answers it
+DRIVE_HEARTBEAT_MAX_HZ = 100.0  # the DBC's DriveStatus rate bound, for the bus-load check
+Warn = Callable[..., None]
+
+
+class NativeLink(Link):
+    def __init__(self, bus: can.BusABC, counts_per_rev: Mapping[int, int], *,
+                 clock: Callable[[], float], send_timeout: float, status_rate_hz: float,
+                 warn: Warn, proto: Protocol | None = None) -> None:
+        super().__init__(list(counts_per_rev))
+        self.bus, self.clock, self.send_timeout, self.warn = bus, clock, send_timeout, warn
+        self.status_rate_hz = status_rate_hz
+        self.proto = proto or Protocol()
+        self.counts_per_rev = dict(counts_per_rev)
+        self._counter = 0
+        self._enabled: set[int] = set()  # nodes commanded on since the last disarm
+        self._codec = {n: self.proto[n] for n in self.proto.messages}
+        self._ids = {name: {n: c.frame_id(n) for n in self.nodes}
+                     for name, c in self._codec.items()}
+        self._sync_id = self._codec["Sync"].frame_id(BROADCAST)
+        for codec in self._codec.values():  # the first call pays for lazy set-up: not in a cycle
+            codec.decode(codec.encode({s.name: _in_range(s) for s in codec.signals}))
+
+    def frames(self) -> list[FrameSpec]:
+        return native_frames(self.proto, self.nodes, self.status_rate_hz)
+
+    # -- frames out -----------------------------------------------------------------------
+    def _send(self, can_id: int, name: str, values: Mapping[str, float]) -> None:
+        data = self._codec[name].encode(values)
+        try:
+            self.bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False),
+                          timeout=self.send_timeout)
+        except can.CanError as exc:  # e.g. ENOBUFS: counted and survived
+            self.send_errors += 1
+            self.warn("send", "send %s failed: %s", name, exc)
+
+    def arm(self, timeout: float) -> None:
+        """Enable 0 to every node: output off, and a fault latched earlier cleared. The drives
+        need nothing else; the daemon then waits for their first feedback."""
+        self.disarm()
+
+    def start_cycle(self, k: int) -> None:
+        self._counter = k & 0xFF
+        self._send(self._sync_id, "Sync", {"Counter": self._counter})
+
+    def command(self, node: int, current: float, enable: bool) -> None:
+        if enable:
+            self._enabled.add(node)
+        self._send(self._ids["CurrentCommand"][node], "CurrentCommand",
+                   {"Current": current, "Counter": self._counter, "Enable": int(enable)})
+
+    def disarm(self) -> None:
+        self._enabled.clear()
+        for n in self.nodes:  # one frame is both: zero current, Enable 0
+            self._send(self._ids["CurrentCommand"][n], "CurrentCommand",
+                       {"Current": 0.0, "Counter": self._counter, "Enable": 0})
+
+    def heartbeat(self, node: int, state: int, fault: int, overruns: int,
+                  estimates: Mapping[str, float]) -> None:
+        clip = lambda v: max(-32.767, min(32.767, v)) if math.isfinite(v) else 0.0  # noqa: E731
+        self._send(self._ids["ControllerStatus"][node], "ControllerStatus", {
+            "State": state, "FaultCode": fault, "Overruns": min(overruns, 65535),
+            "JHat": clip(estimates.get("J", 0.0)),
+            "TauStHat": clip(estimates.get("tau_st", 0.0))})
+
+    # -- frames in ------------------------------------------------------------------------
+    def collect(self, deadline: float) -> dict[int, Sample]:
+        got: dict[int, Sample] = {}
+        while len(got) < len(self.nodes):
+            # Past the deadline, still take what has already arrived: if it was this process
+            # that was preempted, the drives' answers are waiting in the socket and are valid.
+            remaining = max(0.0, deadline - self.clock())
+            try:
+                msg = self.bus.recv(timeout=remaining)
+            except (can.CanError, OSError) as exc:  # the interface went down or away
+                raise LinkError(None, "BusError", f"receive failed: {exc}") from exc
+            if msg is None:
+                break
+            t_rx = self.clock()
+            fb = self._classify(msg)
+            if fb is not None:
+                node, values = fb
+                got[node] = self._sample(node, values, t_rx)
+        return got
+
+    def _sample(self, node: int, fb: Mapping[str, Any], t_rx: float) -> Sample:
+        fault = None
+        if fb["EncoderError"]:  # the more specific of the two bits the drive sets together
+            fault = ("EncoderError", "drive reports an encoder error")
+        elif fb["Fault"]:
+            fault = ("DriveFault", "feedback carries the drive's fault bit")
+        return Sample(position_from_counts(int(fb["Position"]), self.counts_per_rev[node]),
+                      fb["Velocity"], t_rx, bool(fb["Enabled"]), fault)
+
+    def _classify(self, msg: can.Message) -> tuple[int, dict[str, float]] | None:
+        """This cycle's feedback of one of our nodes; counts and ignores everything unusable."""
+        if msg.is_error_frame or msg.is_remote_frame:
+            self.bad_frames["error_or_remote"] += 1
+            return None
+        try:
+            name, node, values = self.proto.decode(msg.arbitration_id, bytes(msg.data))
+        except FrameError as exc:
+            self.bad_frames[exc.kind] += 1
+            self.warn(exc.kind, "ignored frame 0x%X: %s", msg.arbitration_id, exc)
+            return None
+        if name == "Sync":  # ours never comes back: another controller is cycling the drives
+            raise LinkError(None, "ControllerConflict",
+                            f"Sync from another controller (ID 0x{msg.arbitration_id:X})")
+        if node not in self.counts_per_rev:
+            return None  # another controller's axis on the same bus
+        if name == "DriveFeedback":
+            if values["Counter"] != self._counter:
+                self.bad_frames["stale_counter"] += 1
+                return None
+            return node, values
+        if name == "DriveStatus":
+            self.drive_status[node] = values
+            if values["State"] == DriveState.Fault and node in self._enabled:
+                # Whichever comes first, heartbeat or feedback bit, names the same fault.
+                kind = "EncoderError" if values["FaultCode"] == DriveFault.EncoderError else \
+                    "DriveFault"
+                raise LinkError(node, kind, f"drive reports fault code {values['FaultCode']:.0f}")
+            return None
+        # CurrentCommand or ControllerStatus with our node id: someone else sent it.
+        raise LinkError(node, "ControllerConflict",
+                        f"{name} from another controller on node {node}")
+
+
+def native_frames(proto: Protocol, nodes: Sequence[int], status_rate_hz: float) -> list[FrameSpec]:
+    """One Sync per cycle for every node, then per node its command, feedback and heartbeats.
+    Our own Sync, CurrentCommand and ControllerStatus are in the receive filters too: sent by
+    another controller, they are a conflict, and that must reach us."""
+    length = {name: proto[name].length for name in proto.messages}
+    out = [FrameSpec(proto["Sync"].frame_id(BROADCAST), length["Sync"], per_cycle=1.0)]
+    for n in nodes:
+        out += [FrameSpec(proto["CurrentCommand"].frame_id(n), length["CurrentCommand"],
+                          per_cycle=1.0),
+                FrameSpec(proto["DriveFeedback"].frame_id(n), length["DriveFeedback"],
+                          per_cycle=1.0),
+                FrameSpec(proto["ControllerStatus"].frame_id(n), length["ControllerStatus"],
+                          rate_hz=status_rate_hz),
+                FrameSpec(proto["DriveStatus"].frame_id(n), length["DriveStatus"],
+                          rate_hz=DRIVE_HEARTBEAT_MAX_HZ)]
+    return out
+
+
+def _in_range(s: SignalCodec) -> float:
+    return min(max(0.0, s.minimum if s.minimum is not None else 0.0),
+               s.maximum if s.maximum is not None else 0.0)
+
+
+def can_filters(ids: Sequence[int]) -> list[dict[str, Any]]:
+    """python-can ``can_filters`` passing exactly these standard IDs (the kernel's CAN_RAW
+    filters on SocketCAN, so the daemon never wakes for traffic that is not its own)."""
+    return [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in ids]

@@ -16,7 +16,8 @@ from typing import Any
 
 import yaml
 
-from drive_emulator.config import EmulatorConfig
+from drive_emulator.bank import DriveBank
+from drive_emulator.config import EmulatorConfig, drives_of
 from drive_emulator.faults import FaultConfig
 from drive_emulator.node import DriveNode
 from sarcd import config, rt
@@ -30,7 +31,7 @@ from sarcd.cli.common import (
     realtime_from_flags,
     setup_logging,
 )
-from sarcd.schema import ConfigError, as_dict, build
+from sarcd.schema import ConfigError, as_dict
 
 log = logging.getLogger("drive-emulator")
 
@@ -41,6 +42,10 @@ def parser() -> Parser:
     p.add_argument("--iface", metavar="CHANNEL", help="bus channel (bus.channel)")
     p.add_argument("--interface", help="python-can interface (bus.interface)")
     p.add_argument("--node-id", type=int, metavar="N", help="axis node id 0..15")
+    p.add_argument("--nodes", type=lambda v: tuple(int(c) for c in v.split(",")),
+                   metavar="N[,N...]", help="emulate these drives in one process, each its own "
+                   "plant, watchdog and faults (its axes: entry in --config, else the top "
+                   "level); default: the config's axes:, else --node-id")
     add_realtime_flags(p)
     p.add_argument("--plant-rate", type=float, metavar="HZ",
                    help="plant integration rate (plant.rate_hz); lower it only on a machine too "
@@ -70,16 +75,20 @@ def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     setup_logging(args.verbose)
     try:
-        cfg = (build(EmulatorConfig, config.read_yaml(args.config), args.config)
-               if args.config else EmulatorConfig())
+        cfg = config.load(EmulatorConfig, args.config) if args.config else EmulatorConfig()
         cfg = replace(cfg, bus=config.override(cfg.bus, "command line", channel=args.iface,
                                                interface=args.interface, node_id=args.node_id),
-                      realtime=realtime_from_flags(cfg.realtime, args),
-                      plant=config.override(cfg.plant, "command line", rate_hz=args.plant_rate),
-                      faults=config.override(cfg.faults, "--inject",
-                                             **parse_inject(args.inject)))
+                      realtime=realtime_from_flags(cfg.realtime, args))
+        inject = parse_inject(args.inject)  # flags apply to every emulated drive
+        drives = [replace(d, plant=config.override(d.plant, "command line",
+                                                   rate_hz=args.plant_rate),
+                          faults=config.override(d.faults, "--inject", **inject))
+                  for d in drives_of(cfg, args.nodes)]
     except ConfigError as exc:
         log.error("%s", exc)
+        return EXIT_USAGE
+    if args.nodes is not None and len(set(args.nodes)) != len(args.nodes):
+        log.error("--nodes: a node id given twice")
         return EXIT_USAGE
     try:
         bus = open_bus(cfg.bus)
@@ -93,24 +102,33 @@ def main(argv: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
-    node = DriveNode(bus, cfg)
-    if node.inject.active:
-        log.warning("FAULT INJECTION ACTIVE: %s", {k: v for k, v in as_dict(cfg.faults).items()
-                                                   if v != getattr(FaultConfig(), k)})
+    nodes = [DriveNode(bus, d) for d in drives]
+    for node in nodes:
+        if node.inject.active:
+            log.warning("FAULT INJECTION ACTIVE on node %d: %s", node.proto.node_id,
+                        {k: v for k, v in as_dict(node.cfg.faults).items()
+                         if v != getattr(FaultConfig(), k)})
     rt.apply(cfg.realtime)
-    log.info("node %d on %s %s, plant at %g Hz", cfg.bus.node_id, cfg.bus.interface,
-             cfg.bus.channel, cfg.plant.rate_hz)
+    log.info("node%s %s on %s %s, plant at %s Hz", "s" if len(nodes) > 1 else "",
+             ", ".join(str(d.bus.node_id) for d in drives), cfg.bus.interface, cfg.bus.channel,
+             ", ".join(f"{d.plant.rate_hz:g}" for d in drives))
     started = time.monotonic()
     try:
-        node.run(lambda: bool(stopping), args.duration)
+        (nodes[0] if len(nodes) == 1 else DriveBank(nodes)).run(lambda: bool(stopping),
+                                                                 args.duration)
     finally:
         bus.shutdown()
     if args.json:
-        sys.stdout.write(json.dumps({"frames": dict(node.counts), "faults": dict(node.faults),
-                                     "injected": dict(node.inject.injected),
-                                     "state": node.state, "cpu_s": time.process_time(),
-                                     "wall_s": time.monotonic() - started}) + "\n")
+        per_node = {str(n.proto.node_id): report(n) for n in nodes}
+        out = {**per_node[str(nodes[0].proto.node_id)], "nodes": per_node,
+               "cpu_s": time.process_time(), "wall_s": time.monotonic() - started}
+        sys.stdout.write(json.dumps(out) + "\n")
     return EXIT_OK
+
+
+def report(node: DriveNode) -> dict[str, Any]:
+    return {"frames": dict(node.counts), "faults": dict(node.faults),
+            "injected": dict(node.inject.injected), "state": node.state}
 
 
 if __name__ == "__main__":

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
+from typing import Any
 
 from drive_emulator.faults import FaultConfig
 from sarcd.config import BusConfig
 from sarcd.plant.plant import PlantParams
 from sarcd.rt import RealtimeConfig
-from sarcd.schema import option
+from sarcd.schema import ConfigError, option
 
 
 @dataclass(frozen=True)
@@ -23,9 +24,52 @@ class DriveParams:
 
 
 @dataclass(frozen=True)
-class EmulatorConfig:
-    bus: BusConfig = option(BusConfig(), doc="CAN bus")
+class DriveSections:
     plant: PlantParams = option(PlantParams(), doc="motor, friction, encoder")
     drive: DriveParams = option(DriveParams(), doc="drive-side safety")
-    realtime: RealtimeConfig = option(RealtimeConfig(), doc="scheduling, memory locking")
     faults: FaultConfig = option(FaultConfig(), doc="fault injection, all off by default")
+
+
+@dataclass(frozen=True)
+class EmulatedAxis(DriveSections):
+    """One entry of ``axes:``: a drive of its own; a section it does not give is the top
+    level's (whole sections, not key by key)."""
+
+    node_id: int = option(1, ge=0, le=15, doc="the drive's node id")
+
+
+INHERITED = tuple(f.name for f in fields(DriveSections))
+
+
+@dataclass(frozen=True)
+class EmulatorConfig(DriveSections):
+    bus: BusConfig = option(BusConfig(), doc="CAN bus")
+    realtime: RealtimeConfig = option(RealtimeConfig(), doc="scheduling, memory locking")
+    axes: tuple[EmulatedAxis, ...] = option(
+        (), doc="several drives in one process, one entry each (node_id, plant, drive, faults); "
+                "empty = one drive, node bus.node_id, from the top-level sections")
+
+    @staticmethod
+    def expand(data: dict[str, Any], source: str) -> dict[str, Any]:
+        entries = data.get("axes")
+        if not isinstance(entries, list):
+            return data
+        base = {k: data[k] for k in INHERITED if k in data}
+        for n, entry in enumerate(entries):
+            if isinstance(entry, dict) and "node_id" not in entry:
+                raise ConfigError(source, f"axes[{n}].node_id", "required key is missing")
+        return {**data, "axes": [{**base, **e} if isinstance(e, dict) else e for e in entries]}
+
+
+def drives_of(cfg: EmulatorConfig, nodes: tuple[int, ...] | None = None) -> list[EmulatorConfig]:
+    """One single-drive configuration per emulated node: ``nodes`` (each from its ``axes:``
+    entry if there is one, else the top level), or every ``axes:`` entry, or bus.node_id."""
+    entries = {a.node_id: a for a in cfg.axes}
+    if nodes is None:
+        nodes = tuple(entries) or (cfg.bus.node_id,)
+    out = []
+    for n in nodes:
+        src = entries.get(n, cfg)
+        out.append(replace(cfg, bus=replace(cfg.bus, node_id=n), axes=(),
+                           **{k: getattr(src, k) for k in INHERITED}))
+    return out

@@ -5,6 +5,8 @@ from __future__ import annotations
 import errno
 import time
 from collections import deque
+from collections.abc import Sequence
+from typing import Any
 
 import can
 
@@ -55,10 +57,16 @@ class DropOwnEchoes(can.BusABC):
         self.inner.shutdown()
 
 
-def open_bus(cfg: BusConfig) -> can.BusABC:
-    kwargs = {}
+def open_bus(cfg: BusConfig, receive_ids: Sequence[int] | None = None) -> can.BusABC:
+    """The bus; with ``receive_ids``, python-can ``can_filters`` passing only those standard
+    IDs (on SocketCAN the kernel's CAN_RAW filters; elsewhere python-can filters in user
+    space)."""
+    kwargs: dict[str, Any] = {}
     if cfg.bitrate is not None and cfg.interface not in LINK_CONFIGURED:
         kwargs["bitrate"] = cfg.bitrate
+    if receive_ids is not None:
+        kwargs["can_filters"] = [{"can_id": i, "can_mask": 0x7FF, "extended": False}
+                                 for i in receive_ids]
     try:
         bus = can.Bus(interface=cfg.interface, channel=cfg.channel, **kwargs)
     except OSError as exc:

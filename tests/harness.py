@@ -10,6 +10,7 @@ from dataclasses import replace
 
 import can
 
+from drive_emulator.bank import DriveBank
 from drive_emulator.config import EmulatorConfig
 from drive_emulator.node import DriveNode
 from sarcd.daemon import Daemon, DaemonConfig
@@ -30,13 +31,15 @@ class Spy:
         self.bus = can.Bus(interface="virtual", channel=channel)
 
     def frames(self) -> list[tuple[str, dict[str, float]]]:
+        return [(name, values) for name, _node, values in self.frames_by_node()]
+
+    def frames_by_node(self) -> list[tuple[str, int, dict[str, float]]]:
         out = []
         while (msg := self.bus.recv(timeout=0)) is not None:
             try:
-                name, _node, values = PROTO.decode(msg.arbitration_id, bytes(msg.data))
+                out.append(PROTO.decode(msg.arbitration_id, bytes(msg.data)))
             except ValueError:
                 continue
-            out.append((name, values))
         return out
 
 
@@ -49,6 +52,23 @@ def drive(channel: str, cfg: EmulatorConfig | None = None) -> Iterator[DriveNode
     th.start()
     try:
         yield node
+    finally:
+        stop.set()
+        th.join(timeout=5)
+        bus.shutdown()
+
+
+@contextmanager
+def drives(channel: str, cfgs: list[EmulatorConfig]) -> Iterator[list[DriveNode]]:
+    """Several drives (each its node id from its config) in one thread, as drive-emulator
+    --nodes runs them."""
+    bus = can.Bus(interface="virtual", channel=channel)
+    nodes = [DriveNode(bus, c) for c in cfgs]
+    stop = threading.Event()
+    th = threading.Thread(target=DriveBank(nodes).run, args=(stop.is_set,), daemon=True)
+    th.start()
+    try:
+        yield nodes
     finally:
         stop.set()
         th.join(timeout=5)

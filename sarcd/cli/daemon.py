@@ -14,6 +14,7 @@ import signal
 import sys
 import time
 from dataclasses import replace
+from pathlib import Path
 from typing import Any
 
 from sarcd import config, rt
@@ -29,6 +30,7 @@ from sarcd.cli.common import (
     write_json,
 )
 from sarcd.daemon import RUNNING, STATE_NAMES, Daemon, DaemonConfig, StartupError, check
+from sarcd.daemon.settings import axes_of, link_frames
 from sarcd.notify import Notifier
 from sarcd.record import write_csv
 from sarcd.schema import ConfigError
@@ -59,7 +61,8 @@ def parser() -> Parser:
     p.add_argument("--summary", metavar="FILE", help="write the run's figures as JSON")
     p.add_argument("--json", action="store_true", help="print the summary JSON on stdout")
     p.add_argument("--record", metavar="FILE", help="write the time series as CSV "
-                   "(the sarc-sim --record format)")
+                   "(the sarc-sim --record format); with several axes one file per axis, "
+                   "FILE's name with -nodeN before its suffix")
     return p
 
 
@@ -118,9 +121,12 @@ def main(argv: list[str] | None = None) -> int:
         notifier.reloaded(f"state {STATE_NAMES[daemon.state]}")
         return new
 
+    ids = [a.node_id for a in axes_of(cfg)]
+    nodes = f"node{'s' if len(ids) > 1 else ''} {', '.join(map(str, ids))}"
+
     def on_state(state: int, name: str) -> None:
         if state == RUNNING:
-            notifier.ready(f"Running: node {cfg.bus.node_id} on {cfg.bus.channel} at "
+            notifier.ready(f"Running: {nodes} on {cfg.bus.channel} at "
                            f"{cfg.loop.rate_hz:g} Hz")
         elif name in ("Fault", "Stopped"):
             notifier.stopping(f"{name}{': ' + daemon.fault if daemon.fault else ''}")
@@ -142,8 +148,9 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
     signal.signal(signal.SIGHUP, hup)
-    log.info("node %d on %s %s at %g Hz, controller %s (%s)", cfg.bus.node_id,
-             cfg.bus.interface, cfg.bus.channel, cfg.loop.rate_hz, cfg.controller, cfg.preset)
+    for a in axes_of(cfg):
+        log.info("node %d on %s %s at %g Hz, controller %s (%s)", a.node_id,
+                 cfg.bus.interface, cfg.bus.channel, cfg.loop.rate_hz, a.controller, a.preset)
     try:
         rc = daemon.run(duration=args.duration)
     except StartupError as exc:
@@ -158,20 +165,31 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         write_json("-", report)
     if args.record:
-        write_csv(args.record, daemon.recorder.columns())
+        for node, path in record_paths(args.record, [a.node for a in daemon.axes]).items():
+            write_csv(path, daemon.axis(node).recorder.columns())
     log.info("%d cycles, %d overruns, %d missed feedback, latency p99 %s us, faults %s",
              report["cycles"], report["overruns"], report["missed_feedback"],
              report["latency_us"]["p99"], report["faults"] or "none")
     return rc
 
 
+def record_paths(target: str, nodes: list[int]) -> dict[int, Path]:
+    """``--record`` FILE for one axis; FILE-nodeN.csv (FILE's suffix kept) for several."""
+    path = Path(target)
+    if len(nodes) == 1:
+        return {nodes[0]: path}
+    return {n: path.with_name(f"{path.stem}-node{n}{path.suffix}") for n in nodes}
+
+
 def open_with_retry(cfg: DaemonConfig, wait_s: float, notifier: Notifier) -> Any:
-    """Open the bus; with ``wait_s`` > 0 retry with doubling back-off, logging each try."""
+    """Open the bus, receiving only the axes' frames (kernel filters on SocketCAN); with
+    ``wait_s`` > 0 retry with doubling back-off, logging each try."""
     deadline = time.monotonic() + wait_s
     delay = 0.1
+    ids = sorted({f.can_id for f in link_frames(cfg) if f.rx})
     while True:
         try:
-            return open_bus(cfg.bus)
+            return open_bus(cfg.bus, ids)
         except BusOpenError as exc:
             left = deadline - time.monotonic()
             if left <= 0:

@@ -108,6 +108,9 @@ class Daemon:
     def recorder(self) -> Recorder:
         return self.axes[0].recorder
 
+    def axis(self, node: int) -> Axis:
+        return next(a for a in self.axes if a.node == node)
+
     # -- configuration --------------------------------------------------------------------
     def apply_reload(self) -> None:
         """At a cycle boundary: new gains from the reload callback, adaptation state kept."""

@@ -168,9 +168,3 @@ def native_frames(proto: Protocol, nodes: Sequence[int], status_rate_hz: float) 
 def _in_range(s: SignalCodec) -> float:
     return min(max(0.0, s.minimum if s.minimum is not None else 0.0),
                s.maximum if s.maximum is not None else 0.0)
-
-
-def can_filters(ids: Sequence[int]) -> list[dict[str, Any]]:
-    """python-can ``can_filters`` passing exactly these standard IDs (the kernel's CAN_RAW
-    filters on SocketCAN, so the daemon never wakes for traffic that is not its own)."""
-    return [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in ids]

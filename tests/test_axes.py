@@ -1,0 +1,192 @@
+"""Several axes on one bus: the config, the bus-load check, the receive filters, and two axes
+in one process (each converging like its own simulator run; a fault on one stops both)."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from drive_emulator.config import DriveParams, EmulatorConfig, drives_of
+from sarcd import config, sim, trajectory
+from sarcd.bus import open_bus
+from sarcd.config import BusConfig
+from sarcd.daemon import DaemonConfig, bus_load_pct, check
+from sarcd.daemon.settings import AxisConfig, axes_of, link_frames, reload_changes
+from sarcd.metrics import summary as record_summary
+from sarcd.plant.motor import MotorParams
+from sarcd.plant.plant import PlantParams
+from sarcd.schema import ConfigError
+from tests.harness import Spy, daemon, daemon_config, drives, new_channel
+
+RATE = 250.0  # two drives and the daemon share one GIL here; see tests/test_faults.py
+DURATION = 4.0
+SINE = trajectory.parse({"kind": "sine", "amplitude": 0.3, "omega": 2.0})
+LIGHT = PlantParams(motor=MotorParams(J=1.2, B=6.0))  # axis 2's motor differs from the paper's
+
+
+def two_axis_config(rate: float = RATE, **loop: float) -> DaemonConfig:
+    base = daemon_config(rate, **loop)
+    ax = {k: getattr(base, k) for k in ("controller", "preset", "sarc", "pd",
+                                        "counts_per_rev", "max_velocity")}
+    return replace(base, axes=(AxisConfig(node_id=1, trajectory=base.trajectory, **ax),
+                               AxisConfig(node_id=2, trajectory=SINE, **ax)))
+
+
+def write(tmp_path: Path, text: str) -> str:
+    f = tmp_path / "sarcd.yaml"
+    f.write_text(text)
+    return str(f)
+
+
+def test_no_axes_is_one_axis_from_the_top_level() -> None:
+    cfg = replace(DaemonConfig(), bus=replace(BusConfig(), node_id=3))
+    (only,) = axes_of(cfg)
+    assert only.node_id == 3 and only.sarc == cfg.sarc and only.trajectory == cfg.trajectory
+
+
+def test_axes_inherit_the_top_level_and_override_whole_sections(tmp_path: Path) -> None:
+    cfg = config.load(DaemonConfig, write(tmp_path, """
+controller: pd
+pd: {kp: 12.0}
+counts_per_rev: 4096
+axes:
+  - node_id: 2
+  - node_id: 5
+    controller: sarc
+    trajectory: {kind: sine, amplitude: 0.1}
+"""))
+    a, b = axes_of(cfg)
+    assert (a.node_id, a.controller, a.pd.kp, a.counts_per_rev) == (2, "pd", 12.0, 4096)
+    assert (b.node_id, b.controller, b.trajectory.kind, b.trajectory.params.amplitude) == \
+        (5, "sarc", "sine", 0.1)
+    assert b.trajectory.params.omega == trajectory.Sine().omega
+
+
+@pytest.mark.parametrize(("text", "key", "reason"), [
+    ("axes:\n  - {node_id: 1}\n  - {node_id: 1}\n", "", "node_id 1 given twice"),
+    ("axes:\n  - {controller: pd}\n", "axes[0].node_id", "required key is missing"),
+    ("axes:\n  - {node_id: 1, gain: 3}\n", "axes[0].gain", "unknown key"),
+    ("axes:\n  - {node_id: 16}\n", "axes[0].node_id", "at most 15"),
+    ("axes:\n  - {node_id: 1, trajectory: {kind: spiral}}\n", "axes[0].trajectory.kind",
+     "must be one of"),
+    ("axes:\n  - {node_id: 1, sarc: {K_T: 0.5}}\n", "axes[0].sarc", "K_T"),
+])
+def test_axis_errors_name_the_entry(tmp_path: Path, text: str, key: str, reason: str) -> None:
+    with pytest.raises(ConfigError) as e:
+        config.load(DaemonConfig, write(tmp_path, text))
+    assert e.value.key.startswith(key) and reason in str(e.value)
+
+
+def test_bus_load_counts_every_axis_and_names_the_numbers() -> None:
+    one = daemon_config(1000.0)
+    two = two_axis_config(1000.0)
+    # One Sync (65 bits) per cycle for all; per axis CurrentCommand 95 + DriveFeedback 135 bits
+    # per cycle, and both heartbeats (135 bits, 10 Hz + 100 Hz).
+    assert bus_load_pct(two) - bus_load_pct(one) == pytest.approx((230 * 1000 + 135 * 110) / 1e4)
+    four = replace(two, axes=tuple(replace(two.axes[0], node_id=n) for n in (1, 2, 3, 4)))
+    check(replace(four, loop=replace(four.loop, rate_hz=500.0)), "four.yaml")
+    with pytest.raises(ConfigError) as e:
+        check(four, "four.yaml")
+    assert e.value.key == "loop.rate_hz"
+    assert "4 axes at 1000 Hz need up to 104% of 1000000 bit/s" in str(e.value)
+    assert "bus.max_load_pct 80%" in str(e.value)
+
+
+def test_receive_filters_pass_only_the_axes_frames() -> None:
+    ids = sorted({f.can_id for f in link_frames(two_axis_config()) if f.rx})
+    assert ids == [0x100, 0x111, 0x112, 0x121, 0x122, 0x701, 0x702, 0x711, 0x712]
+    ch = new_channel()
+    bus = open_bus(BusConfig(interface="virtual", channel=ch), ids)
+    other = open_bus(BusConfig(interface="virtual", channel=ch))
+    try:
+        import can
+
+        for fid in (0x555, 0x123, 0x121, 0x713, 0x122):
+            other.send(can.Message(arbitration_id=fid, data=b"\x00", is_extended_id=False))
+        got = []
+        while (m := bus.recv(timeout=0.05)) is not None:
+            got.append(m.arbitration_id)
+        assert got == [0x121, 0x122]
+    finally:
+        bus.shutdown()
+        other.shutdown()
+
+
+def test_reload_may_change_each_axis_gains_only() -> None:
+    old = two_axis_config()
+    tuned = replace(old.axes[1], pd=replace(old.axes[1].pd, kp=20.0))
+    assert reload_changes(old, replace(old, axes=(old.axes[0], tuned))) == ["axes[1].pd"]
+    moved = replace(old.axes[1], trajectory=old.trajectory)
+    with pytest.raises(ValueError, match=r"axes\[1\]\.trajectory changed"):
+        reload_changes(old, replace(old, axes=(old.axes[0], moved)))
+    with pytest.raises(ValueError, match="axes changed"):
+        reload_changes(old, replace(old, axes=old.axes[:1]))
+
+
+def test_emulator_nodes_take_their_own_sections(tmp_path: Path) -> None:
+    f = tmp_path / "emulator.yaml"
+    f.write_text("drive: {watchdog_ms: 80}\naxes:\n  - node_id: 2\n    plant: {motor: {J: 1.2}}\n")
+    cfg = config.load(EmulatorConfig, str(f))
+    one, two, three = drives_of(cfg, (1, 2, 3))
+    assert [d.bus.node_id for d in (one, two, three)] == [1, 2, 3]
+    assert (one.plant.motor.J, two.plant.motor.J, three.plant.motor.J) == (2.0, 1.2, 2.0)
+    assert {d.drive.watchdog_ms for d in (one, two, three)} == {80.0}
+    assert [d.bus.node_id for d in drives_of(cfg)] == [2]
+
+
+def sim_rms_half(traj: trajectory.TrajectorySpec, plant: PlantParams) -> float:
+    scn = replace(sim.load_scenario("paper"), trajectory=traj, plant=plant, duration=DURATION,
+                  control_rate_hz=RATE)
+    res = sim.run(scn)
+    return record_summary(res["columns"], res["period"])["rms_error_half"]
+
+
+def test_two_axes_each_track_like_their_own_simulator_run() -> None:
+    ch = new_channel()
+    # A watchdog above this VM's stalls (up to ~100 ms with three threads under one GIL):
+    # this test is about tracking; the watchdog has its own.
+    patient = DriveParams(watchdog_ms=500.0)
+    emu = [EmulatorConfig(bus=replace(BusConfig(), node_id=1), drive=patient),
+           EmulatorConfig(bus=replace(BusConfig(), node_id=2), plant=LIGHT, drive=patient)]
+    with drives(ch, emu) as nodes, daemon(ch, two_axis_config()) as d:
+        rc = d.run(duration=DURATION)
+    s = d.summary()
+    assert rc == 0 and s["faults"] == {} and s["state"] == "Stopped"
+    assert [n.counts["sync"] for n in nodes] == [nodes[0].counts["sync"]] * 2  # one Sync, both
+    a1, a2 = s["axes"]["1"], s["axes"]["2"]
+    ref1 = sim_rms_half(trajectory.PAPER, PlantParams())
+    ref2 = sim_rms_half(SINE, LIGHT)
+    assert a1["rms_error_half"] <= 1.5 * ref1, (a1["rms_error_half"], ref1)
+    assert a2["rms_error_half"] <= 1.5 * ref2, (a2["rms_error_half"], ref2)
+    # Each axis adapted to its own motor: J^ near its plant's J.
+    assert a1["final_estimates"]["J"] == pytest.approx(2.0, rel=0.2)
+    assert a2["final_estimates"]["J"] == pytest.approx(1.2, rel=0.25)
+
+
+def test_a_fault_on_axis_two_stops_both_axes_in_that_cycle() -> None:
+    ch = new_channel()
+    spy = Spy(ch)
+    emu = [EmulatorConfig(bus=replace(BusConfig(), node_id=1)),
+           EmulatorConfig(bus=replace(BusConfig(), node_id=2),
+                          drive=DriveParams(overcurrent=5.0))]  # the paper peaks near 25 A
+    with drives(ch, emu) as nodes, daemon(ch, two_axis_config()) as d:
+        rc = d.run(duration=DURATION)
+        time.sleep(0.1)  # the drives' thread reads the last frames
+    s = d.summary()
+    assert rc == 1 and s["faults"] == {"DriveFault": 1} and s["fault_node"] == 2
+    assert s["axes"]["2"]["fault"] == "DriveFault" and s["axes"]["1"]["fault"] is None
+    assert nodes[1].faults["OverCurrent"] == 1
+    cmds = [(node, v) for name, node, v in spy.frames_by_node() if name == "CurrentCommand"]
+    first_on = next(i for i, (_, v) in enumerate(cmds) if v["Enable"] == 1)
+    first_off = next(i for i in range(first_on, len(cmds)) if cmds[i][1]["Enable"] == 0)
+    after = cmds[first_off:]
+    # From the tripping cycle on, both nodes got zero current with Enable 0, and nothing else.
+    assert {node for node, _ in after} == {1, 2}
+    assert all(v["Enable"] == 0 and v["Current"] == 0.0 for _, v in after)
+    # ... and in that very cycle: both disables carry the same counter.
+    assert cmds[first_off][1]["Counter"] == cmds[first_off + 1][1]["Counter"]
+    assert [n.state for n in nodes] == [0, 0]  # both drives left disabled, the fault cleared
+    spy.bus.shutdown()

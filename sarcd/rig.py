@@ -139,7 +139,7 @@ class Rig:
     def start_emulator(self, *args: str, stdout: Path | None = None) -> Proc:
         proc = self.start("drive-emulator", list(args), stdout)
         deadline = time.monotonic() + START_TIMEOUT_S
-        while "node " not in proc.stderr():  # its start-up line: the bus is open
+        while "drive-emulator: node" not in proc.stderr():  # its start-up line: the bus is open
             if proc.popen.poll() is not None or time.monotonic() > deadline:
                 raise RigError(f"drive-emulator did not start: {proc.stderr()[-2000:]}")
             time.sleep(0.02)

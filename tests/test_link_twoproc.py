@@ -92,9 +92,51 @@ def test_injected_bad_frames_are_counted(bus: str, tmp_path: Path) -> None:
     r = scenario("bad_frames", bus, tmp_path)
     s = r["summary"]
     assert r["sarcd_rc"] == 0 and s["faults"] == {}
-    assert s["bad_frames"]["unknown_id"] == 5
+    # The receive filters keep the unknown ID out (the kernel's on SocketCAN, python-can's
+    # on udp_multicast): it never reaches sarcd, so it is not counted.
+    assert "unknown_id" not in s["bad_frames"]
     assert s["bad_frames"]["wrong_length"] == 5
     assert s["bad_frames"]["out_of_range"] == 5
+
+
+def sim_rms_half(node: int, rate: float, bus: str) -> float:
+    """Axis ``node``'s own sarc-sim sampled run: its reference, its motor, the run's rate."""
+    from dataclasses import replace
+
+    from sarcd import sim, trajectory
+    from sarcd.metrics import summary as record_summary
+    from sarcd.schema import build
+    from tests.twoproc import TWO_AXES, TWO_AXES_DURATION
+
+    scn = sim.load_scenario("paper")
+    traj, motor = TWO_AXES[node]
+    plant = scn.plant
+    if bus == "vcan" and os.environ.get("SARC_VCAN_EMULATOR_CONFIG"):  # the guest's plant rate
+        plant = replace(plant, rate_hz=1000.0)
+    plant = replace(plant, motor=build(type(plant.motor), {**{"J": plant.motor.J,
+                                                             "B": plant.motor.B}, **motor}))
+    scn = replace(scn, trajectory=trajectory.parse(traj), plant=plant, control_rate_hz=rate,
+                  duration=TWO_AXES_DURATION)
+    res = sim.run(scn)
+    return record_summary(res["columns"], res["period"])["rms_error_half"]
+
+
+@pytest.mark.parametrize("bus", BUSES)
+def test_two_axes_on_one_bus_each_track_like_their_own_simulation(bus: str,
+                                                                  tmp_path: Path) -> None:
+    r = scenario("two_axes", bus, tmp_path)
+    rate = VCAN_RATE if bus == "vcan" else 500.0
+    s = r["summary"]
+    assert r["sarcd_rc"] == 0 and s["faults"] == {}, s
+    # One Sync per cycle served both drives: each answered every one it saw.
+    frames = r["emulator"]["nodes"]
+    assert frames["1"]["frames"]["sync"] == frames["2"]["frames"]["sync"] >= s["cycles"]
+    for node in ("1", "2"):
+        got, ref = s["axes"][node]["rms_error_half"], sim_rms_half(int(node), rate, bus)
+        # On the host 1.5x of the axis's own simulation; the guest's 2 ms latency at 50 Hz
+        # adds a delay the simulator lacks (module doc), as for one axis.
+        assert got <= (1.5 * ref if bus == "netns-udp" else 4e-3), (node, got, ref)
+        assert Path(tmp_path / f"record-node{node}.csv").exists()
 
 
 @pytest.mark.vcan

@@ -96,3 +96,17 @@ def test_canmatrix_loads_the_dbc() -> None:
     canmatrix = pytest.importorskip("canmatrix.formats")
     dbs = canmatrix.loadp_flat(str(DEFAULT_DBC))
     assert {f.name for f in dbs.frames} >= set(NAMES)
+
+
+@pytest.mark.parametrize(("message", "signal", "enum"), [
+    ("ControllerStatus", "State", "ControllerState"), ("ControllerStatus", "FaultCode",
+                                                       "ControllerFault"),
+    ("DriveStatus", "State", "DriveState"), ("DriveStatus", "FaultCode", "DriveFault")])
+def test_state_and_fault_enums_are_the_dbc_value_tables(message: str, signal: str,
+                                                        enum: str) -> None:
+    from sarcd import states
+
+    table = P[message].by_name[signal].choices
+    # The DBC's "None" is the enum's NoFault (None is Python's).
+    assert {m.value: m.name for m in getattr(states, enum)} == \
+        {k: "NoFault" if v == "None" else v for k, v in table.items()}

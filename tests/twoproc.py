@@ -21,6 +21,7 @@ from contextlib import suppress
 from pathlib import Path
 
 import can
+import yaml
 
 from sarcd import rig
 from sarcd.bus import open_bus
@@ -189,7 +190,37 @@ def notify(bus: rig.Bus, out: Path, rate: float, emu: list[str]) -> dict:
             "summary": json.loads((out / "summary.json").read_text())}
 
 
-SCENARIOS = {"converge": converge, "watchdog_on_sigkill": watchdog_on_sigkill,
+# Two axes on one bus: node 2 follows another reference on a lighter motor than node 1's.
+TWO_AXES = {1: ({"kind": "cosine", "amplitude": 0.2, "omega": 5.0, "offset": -0.2}, {}),
+            2: ({"kind": "sine", "amplitude": 0.3, "omega": 2.0}, {"J": 1.2, "B": 6.0})}
+TWO_AXES_DURATION = 5.0
+
+
+def two_axes(bus: rig.Bus, out: Path, rate: float, emu: list[str]) -> dict:
+    """One sarcd for two axes (its ``axes:``), one drive-emulator --nodes 1,2 for both."""
+    sarcd = read_config(SARCD_EXTRA)
+    sarcd["axes"] = [{"node_id": n, "trajectory": traj} for n, (traj, _) in TWO_AXES.items()]
+    drive = read_config(emu)
+    plant = drive.get("plant", {})
+    drive["axes"] = [{"node_id": n, "plant": {**plant, "motor": {**plant.get("motor", {}),
+                                                                  **motor}}}
+                     for n, (_, motor) in TWO_AXES.items()]
+    (out / "sarcd-axes.yaml").write_text(yaml.safe_dump(sarcd))
+    (out / "emulator-axes.yaml").write_text(yaml.safe_dump(drive))
+    nodes = ",".join(map(str, TWO_AXES))
+    return rig.run_pair(bus, out, TWO_AXES_DURATION,
+                        ["--rate", str(rate), "--config", str(out / "sarcd-axes.yaml")],
+                        ["--config", str(out / "emulator-axes.yaml"), "--nodes", nodes])
+
+
+def read_config(args: list[str]) -> dict:
+    """The YAML of a ``--config FILE`` among these arguments, or an empty mapping."""
+    if "--config" not in args:
+        return {}
+    return yaml.safe_load(Path(args[args.index("--config") + 1]).read_text()) or {}
+
+
+SCENARIOS = {"converge": converge, "two_axes": two_axes, "watchdog_on_sigkill": watchdog_on_sigkill,
              "silent_drive": silent_drive, "bad_frames": bad_frames,
              "candump_capture": candump_capture, "notify": notify}
 

@@ -21,11 +21,13 @@ from drive_emulator.faults import Injector
 from sarcd.plant.plant import Plant
 from sarcd.protocol import FrameError, Protocol
 from sarcd.rt import freeze_heap
+from sarcd.states import DriveFault, DriveState
 
 log = logging.getLogger("drive-emulator")
 
-DISABLED, ENABLED, FAULT = 0, 1, 2
-FAULT_NONE, FAULT_TIMEOUT, FAULT_OVERCURRENT, FAULT_ENCODER = 0, 1, 2, 3
+DISABLED, ENABLED, FAULT = DriveState.Disabled, DriveState.Enabled, DriveState.Fault
+FAULT_NONE, FAULT_TIMEOUT, FAULT_OVERCURRENT, FAULT_ENCODER = (
+    DriveFault.NoFault, DriveFault.CommandTimeout, DriveFault.OverCurrent, DriveFault.EncoderError)
 SYNC_EVERY_NODE = 0  # the node field of the one Sync that serves every drive
 
 

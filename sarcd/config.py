@@ -13,7 +13,7 @@ from typing import Any, TypeVar
 import yaml
 
 from sarcd import trajectory
-from sarcd.control import Controller, PDController, PDParams, SarcController, SarcParams
+from sarcd.control import LAWS, Controller, PDParams, SarcParams
 from sarcd.control.sarc import PAPER_SAFEGUARDS
 from sarcd.schema import ConfigError, as_dict, build, option
 
@@ -23,7 +23,8 @@ C = TypeVar("C")
 
 @dataclass(frozen=True)
 class LawConfig:
-    controller: str = option("sarc", choices=("sarc", "pd"), doc="which law runs")
+    controller: str = option("sarc", choices=tuple(LAWS), doc="which law runs (its section "
+                                                              "holds its parameters)")
     preset: str = option("default", choices=("default", "paper"),
                          doc="paper: SARC safeguards off, as printed (stuck band kept)")
     sarc: SarcParams = option(SarcParams(), doc="SARC law")
@@ -76,9 +77,8 @@ def override(section: C, source: str, **values: Any) -> C:
 
 def make_controller(cfg: LawConfig) -> Controller:
     cfg = with_preset(cfg)
-    if cfg.controller == "pd":
-        return PDController(cfg.pd)
-    return SarcController(cfg.sarc)
+    _params, controller = LAWS[cfg.controller]
+    return controller(getattr(cfg, cfg.controller))
 
 
 @dataclass(frozen=True)

@@ -4,7 +4,13 @@ from sarcd.control.base import Controller, Output, Reference
 from sarcd.control.pd import PDController, PDParams
 from sarcd.control.sarc import SarcController, SarcParams
 
+# The law registry: kind -> (its parameters, its controller). The kind is also the name of the
+# law's config section; a new law is one module here plus one line.
+LAWS: dict[str, tuple[type, type]] = {"sarc": (SarcParams, SarcController),
+                                      "pd": (PDParams, PDController)}
+
 __all__ = [
+           "LAWS",
            "Controller",
            "Output",
            "PDController",

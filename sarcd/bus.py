@@ -78,6 +78,9 @@ def open_bus(cfg: BusConfig, receive_ids: Sequence[int] | None = None) -> can.Bu
                     "type vcan')")
         raise BusOpenError(f"cannot open {cfg.interface} bus {cfg.channel!r}: "
                            f"{exc.strerror or exc}{hint}") from exc
-    except (can.CanError, ValueError, ImportError, NotImplementedError) as exc:
+    except ImportError as exc:  # udp_multicast's msgpack is the ``udp`` extra
+        raise BusOpenError(f"cannot open {cfg.interface} bus {cfg.channel!r}: {exc} (pip "
+                           "install 'sarcd[udp]' for udp_multicast)") from exc
+    except (can.CanError, ValueError, NotImplementedError) as exc:
         raise BusOpenError(f"cannot open {cfg.interface} bus {cfg.channel!r}: {exc}") from exc
     return DropOwnEchoes(bus) if cfg.interface == "udp_multicast" else bus

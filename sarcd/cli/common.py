@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import logging
 import os
@@ -15,6 +16,15 @@ from sarcd.config import override
 from sarcd.rt import RealtimeConfig
 
 EXIT_OK, EXIT_RUNTIME, EXIT_USAGE = 0, 1, 2
+
+
+def missing_extra(module: str, extra: str) -> str | None:
+    """Why an optional feature cannot run here, or None: a daemon install leaves out the
+    extras (``plot``: matplotlib; ``udp``: msgpack, for python-can's udp_multicast)."""
+    if importlib.util.find_spec(module) is not None:
+        return None
+    return (f"this needs {module}, which sarcd installs only as an extra: "
+            f"pip install 'sarcd[{extra}]'")
 
 
 class Parser(argparse.ArgumentParser):

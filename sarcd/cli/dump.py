@@ -22,7 +22,7 @@ from sarcd import config
 from sarcd.bus import BusOpenError, open_bus
 from sarcd.busstats import TrafficStats
 from sarcd.candump import LogFormatError, format_line, read_log
-from sarcd.cli.common import EXIT_OK, EXIT_RUNTIME, EXIT_USAGE, Parser, setup_logging
+from sarcd.cli.common import EXIT_OK, EXIT_RUNTIME, EXIT_USAGE, Parser, missing_extra, setup_logging
 from sarcd.daemon import DaemonConfig
 from sarcd.decode import Decoded, decode
 from sarcd.protocol import DEFAULT_DBC, Protocol
@@ -137,6 +137,10 @@ def plot(args: Any, decoded: list[Decoded], cfg: DaemonConfig) -> list[Path]:
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     setup_logging(args.verbose)
+    why = missing_extra("matplotlib", "plot") if args.plot else None
+    if why:
+        log.error("--plot: %s", why)
+        return EXIT_USAGE
     try:
         proto = Protocol(args.dbc)
         filt = Filter(args.filter, proto)

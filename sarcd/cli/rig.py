@@ -13,8 +13,8 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-from sarcd import plots, rig, sim
-from sarcd.cli.common import EXIT_OK, EXIT_RUNTIME, Parser, setup_logging, write_json
+from sarcd import rig, sim
+from sarcd.cli.common import EXIT_OK, EXIT_RUNTIME, Parser, missing_extra, setup_logging, write_json
 from sarcd.metrics import summary as sim_summary
 from sarcd.record import read_csv
 
@@ -57,6 +57,10 @@ def choose(bus: str) -> str:
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     setup_logging(args.verbose)
+    why = missing_extra("matplotlib", "plot") if not args.no_plot else None
+    if why:
+        log.warning("no figures: %s", why)
+        args.no_plot = True
     out = Path(args.out).resolve()
     try:
         kind = choose(args.bus)
@@ -91,6 +95,8 @@ def main(argv: list[str] | None = None) -> int:
     result["rms_error_half_ratio_to_sim"] = ratio
     write_json(str(out / "rig-result.json"), result)
     if not args.no_plot and result["record"] and Path(result["record"]).exists():
+        from sarcd import plots
+
         plots.render(read_csv(result["record"]), out / "figures", label="sarcd over " + kind)
     if args.json:
         write_json("-", result)

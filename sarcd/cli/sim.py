@@ -8,8 +8,16 @@ import time
 from dataclasses import replace
 from typing import Any
 
-from sarcd import plots, sim
-from sarcd.cli.common import EXIT_OK, EXIT_RUNTIME, EXIT_USAGE, Parser, setup_logging, write_json
+from sarcd import sim
+from sarcd.cli.common import (
+    EXIT_OK,
+    EXIT_RUNTIME,
+    EXIT_USAGE,
+    Parser,
+    missing_extra,
+    setup_logging,
+    write_json,
+)
 from sarcd.metrics import summary
 from sarcd.record import write_csv
 from sarcd.schema import ConfigError
@@ -67,6 +75,10 @@ def progress_printer(duration: float, quiet: bool) -> Any:
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     setup_logging(args.verbose)
+    why = missing_extra("matplotlib", "plot") if args.plot else None
+    if why:
+        log.error("--plot: %s", why)
+        return EXIT_USAGE
     try:
         scn = apply_overrides(sim.load_scenario(args.scenario), args)
         if scn.duration <= 0:
@@ -84,6 +96,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.record:
             write_csv(args.record, cols)
         if args.plot:
+            from sarcd import plots
+
             pd_cols = None
             if scn.controller == "sarc":
                 pd_cols = sim.run(replace(scn, controller="pd"))["columns"]

@@ -10,10 +10,10 @@ from pathlib import Path
 import can
 import pytest
 
-from sarcd.busstats import TrafficStats, frame_bits, stuff_bits
-from sarcd.candump import LogFormatError, format_line, parse_line, read_log
 from sarcd.cli import dump
-from sarcd.decode import decode
+from sarcd.inspect.busstats import TrafficStats, frame_bits, stuff_bits
+from sarcd.inspect.candump import LogFormatError, format_line, parse_line, read_log
+from sarcd.inspect.decode import decode
 from sarcd.protocol import Protocol
 from tests.harness import daemon, drive, new_channel
 
@@ -219,8 +219,8 @@ def test_plot_from_a_session_log_and_from_a_record(session, tmp_path: Path) -> N
     pngs = sorted(f.name for f in (tmp_path / "figs").glob("*.png"))
     assert {"fig04_position.png", "fig09_adaptation.png", "tracking_error_log.png"} <= set(pngs)
     # The record rebuilt from the frames has the error the daemon measured.
-    from sarcd import logrecord
     from sarcd.daemon import DaemonConfig
+    from sarcd.inspect import logrecord
     from sarcd.metrics import summary as record_summary
 
     cfg = DaemonConfig()

@@ -143,7 +143,7 @@ def test_two_axes_on_one_bus_each_track_like_their_own_simulation(bus: str,
 @NEED_VCAN
 @pytest.mark.skipif(shutil.which("candump") is None, reason="needs can-utils")
 def test_candump_capture_is_decoded_and_replayed(tmp_path: Path) -> None:
-    from sarcd.candump import format_line, parse_line, read_log
+    from sarcd.inspect.candump import format_line, parse_line, read_log
 
     r = scenario("candump_capture", "vcan", tmp_path)
     assert r["sarcd_rc"] == 0 and r["dump_rc"] == 0, r["dump_stderr"]

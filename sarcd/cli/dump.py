@@ -20,11 +20,11 @@ import can
 
 from sarcd import config
 from sarcd.bus import BusOpenError, open_bus
-from sarcd.busstats import TrafficStats
-from sarcd.candump import LogFormatError, format_line, read_log
 from sarcd.cli.common import EXIT_OK, EXIT_RUNTIME, EXIT_USAGE, Parser, missing_extra, setup_logging
 from sarcd.daemon import DaemonConfig
-from sarcd.decode import Decoded, decode
+from sarcd.inspect.busstats import TrafficStats
+from sarcd.inspect.candump import LogFormatError, format_line, read_log
+from sarcd.inspect.decode import Decoded, decode
 from sarcd.protocol import DEFAULT_DBC, Protocol
 from sarcd.schema import ConfigError
 
@@ -120,7 +120,8 @@ def print_stats(report: dict[str, Any], out: TextIO) -> None:
 
 
 def plot(args: Any, decoded: list[Decoded], cfg: DaemonConfig) -> list[Path]:
-    from sarcd import logrecord, plots
+    from sarcd import plots
+    from sarcd.inspect import logrecord
     from sarcd.record import read_csv
 
     if Path(args.source).suffix.lower() == ".csv":

@@ -6,7 +6,7 @@ from dataclasses import dataclass, fields
 from typing import Any
 
 from sarcd import config
-from sarcd.busstats import worst_case_bits
+from sarcd.inspect.busstats import worst_case_bits
 from sarcd.link.base import FrameSpec
 from sarcd.link.native import native_frames
 from sarcd.protocol import Protocol

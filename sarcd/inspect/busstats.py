@@ -15,7 +15,7 @@ from typing import Any
 import can
 import numpy as np
 
-from sarcd.decode import Decoded
+from sarcd.inspect.decode import Decoded
 
 TAIL_BITS = 1 + 1 + 1 + 7 + 3  # CRC delimiter, ACK slot, ACK delimiter, EOF, intermission
 

@@ -16,7 +16,7 @@ from collections.abc import Iterable
 import numpy as np
 
 from sarcd import trajectory
-from sarcd.decode import Decoded
+from sarcd.inspect.decode import Decoded
 from sarcd.record import COLUMNS
 from sarcd.units import position_from_counts
 

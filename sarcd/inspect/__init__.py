@@ -1,0 +1,1 @@
+"""The traffic inspected: candump log format, DBC decoding, bus statistics, log to record."""

@@ -30,3 +30,9 @@ plant:
   encoder:
     counts_per_rev: 16384       # counts/rev
     velocity_bandwidth: 200.0   # rad/s
+
+# Several drives in one process (drive-emulator --nodes 1,2): an entry gives node_id and any of
+# plant, drive, faults (whole sections); the rest is the top level above.
+# axes:
+#   - node_id: 2
+#     plant: {motor: {J: 1.2, B: 6.0}}

@@ -66,3 +66,11 @@ trajectory:
   amplitude: 0.2            # rad
   omega: 5.0                # rad/s
   offset: -0.2              # rad
+
+# Several axes on this bus (one sarcd for all): one entry per node. An entry takes what it does
+# not give (controller, preset, sarc, pd, trajectory, counts_per_rev, max_velocity; whole
+# sections) from the top level above. Without axes: one axis, node bus.node_id.
+# axes:
+#   - node_id: 1
+#   - node_id: 2
+#     trajectory: {kind: sine, amplitude: 0.3, omega: 2.0}

@@ -27,11 +27,13 @@ def measure(seconds: float, period: float = 0.001) -> dict:
         if now < due:
             time.sleep(due - now)
         late[k] = (time.monotonic() - due) * 1e6
-    over_period = int((late > 1000).sum())
-    return {"cycles": n, "p50_us": float(np.percentile(late, 50)),
+    over_1ms = int((late > 1000).sum())
+    over_period = int((late > period * 1e6).sum())  # what sarcd at this period calls overruns
+    return {"cycles": n, "period_us": period * 1e6, "p50_us": float(np.percentile(late, 50)),
             "p99_us": float(np.percentile(late, 99)), "p999_us": float(np.percentile(late, 99.9)),
             "max_us": float(late.max()), "over_700us": int((late > 700).sum()),
-            "over_1000us": over_period, "over_1000us_pct": 100.0 * over_period / n}
+            "over_1000us": over_1ms, "over_1000us_pct": 100.0 * over_1ms / n,
+            "over_period": over_period, "over_period_pct": 100.0 * over_period / n}
 
 
 def main() -> None:

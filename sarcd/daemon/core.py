@@ -86,6 +86,7 @@ class Daemon:
         self._waiting_for: list[int] = [a.node for a in self.axes]
         self._next_status = 0.0
         self.realtime: dict[str, str] = {}
+        self.cpu_loop_s = 0.0  # the process's CPU time over the loop, start-up excluded
 
     # -- the first axis, as the single-axis daemon always named it --------------------------
     @property
@@ -221,6 +222,7 @@ class Daemon:
         self._set_state(WAIT_FEEDBACK)
         self.sched.start()
         t_begin = self.clock()
+        cpu_begin = time.process_time()
         try:
             while not (self.stop_requested or should_stop()):
                 if self.reload_requested:
@@ -242,6 +244,7 @@ class Daemon:
                     self.warn.warn("overrun", "overrun: %d cycles so far, %d slots skipped",
                                    self.sched.overruns, self.sched.skipped)
         finally:
+            self.cpu_loop_s = time.process_time() - cpu_begin
             self.shutdown()
         return 1 if self.state == FAULT else 0
 
@@ -277,6 +280,7 @@ class Daemon:
             "drive_status": self.link.drive_status.get(self.axes[0].node, {})
             if len(self.axes) == 1 else {str(n): v for n, v in self.link.drive_status.items()},
             "realtime": self.realtime, "cpu_s": time.process_time(),
+            "cpu_loop_s": self.cpu_loop_s,
             "reloads": dict(self.reloads), "axes": per_axis,
         })
         return out

@@ -1,0 +1,140 @@
+"""Several axes on one bus, two processes: sarcd's CPU per axis per cycle, latency, overruns,
+each against the machine's floor measured in the same run.
+
+    python bench/axes.py [--cases 1x500 2x500 4x500 1x1000 2x1000 1x2000] [--duration 10]
+                         [--rt-priority 50] [--json bench/results/axes.json]
+
+A case NxR is N axes at R Hz: one sarcd (``axes:``, node 1 the paper's reference, the others
+sines of their own) and one ``drive-emulator --nodes 1..N`` (node n's motor J = 2/n^0.5), over
+vcan0 where it exists, else udp_multicast in a private network namespace (root). Before each
+rate, the bare sleep loop of bench/sleep_baseline.py at that period gives the floor: the share
+of wake-ups later than one period, which sarcd would count as overruns with no work at all.
+Each axis's RMS error over [T/2, T] is compared with its own sarc-sim sampled run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import yaml
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
+
+from bench.sleep_baseline import measure  # noqa: E402
+from sarcd import rig, rt, sim, trajectory  # noqa: E402
+from sarcd.daemon import DaemonConfig, bus_load_pct  # noqa: E402
+from sarcd.daemon.settings import AxisConfig  # noqa: E402
+from sarcd.metrics import summary as record_summary  # noqa: E402
+from sarcd.schema import build  # noqa: E402
+
+
+def axis_setup(n: int) -> tuple[dict, dict]:
+    """Node n's reference and motor."""
+    traj = {"kind": "cosine", "amplitude": 0.2, "omega": 5.0, "offset": -0.2} if n == 1 else \
+        {"kind": "sine", "amplitude": 0.3, "omega": 1.0 + n}
+    return traj, {"J": round(2.0 / n ** 0.5, 3)}
+
+
+def sim_rms_half(n: int, rate: float, duration: float) -> float:
+    traj, motor = axis_setup(n)
+    scn = sim.load_scenario("paper")
+    plant = replace(scn.plant, motor=build(type(scn.plant.motor), {"J": motor["J"],
+                                                                   "B": scn.plant.motor.B}))
+    res = sim.run(replace(scn, trajectory=trajectory.parse(traj), plant=plant,
+                          control_rate_hz=rate, duration=duration))
+    return record_summary(res["columns"], res["period"])["rms_error_half"]
+
+
+def run_case(bus: rig.Bus, n_axes: int, rate: float, duration: float, rt_args: list[str],
+             out: Path) -> dict:
+    nodes = list(range(1, n_axes + 1))
+    sarcd = {"loop": {"max_missed_feedback": 100},  # as config/sarcd-vm.yaml: the run lasts
+             "axes": [{"node_id": n, "trajectory": axis_setup(n)[0]} for n in nodes]}
+    emu = {"axes": [{"node_id": n, "plant": {"motor": axis_setup(n)[1]}} for n in nodes]}
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "sarcd.yaml").write_text(yaml.safe_dump(sarcd))
+    (out / "emulator.yaml").write_text(yaml.safe_dump(emu))
+    cfg = DaemonConfig()
+    load = bus_load_pct(replace(cfg, loop=replace(cfg.loop, rate_hz=rate),
+                                axes=tuple(AxisConfig(node_id=n) for n in nodes)))
+    if load > cfg.bus.max_load_pct:
+        return {"refused": f"bus load {load:.0f}% > {cfg.bus.max_load_pct:g}%"}
+    res = rig.run_pair(bus, out, duration,
+                       ["--rate", str(rate), "--config", str(out / "sarcd.yaml"), *rt_args],
+                       ["--config", str(out / "emulator.yaml"), "--nodes",
+                        ",".join(map(str, nodes)), *rt_args], record=True)
+    s = res["summary"]
+    slots = s["cycles"] + s["skipped_slots"]
+    emu_out = res["emulator"]
+    row = {"bus_load_pct": load, "cycles": s["cycles"], "overruns": s["overruns"],
+           "overrun_pct": 100.0 * s["overruns"] / max(slots, 1),
+           "missed_feedback": s["missed_feedback"], "latency_us": s["latency_us"],
+           "cpu_us_per_cycle": 1e6 * s["cpu_loop_s"] / max(s["cycles"], 1),
+           "cpu_pct_emulator": 100.0 * emu_out.get("cpu_s", float("nan")) /
+           max(emu_out.get("wall_s", duration), 1e-9),
+           "faults": s["faults"], "rms_ratio_to_sim": {}}
+    row["cpu_us_per_axis_per_cycle"] = row["cpu_us_per_cycle"] / n_axes
+    for n in nodes:
+        got = s["axes"][str(n)].get("rms_error_half", float("nan"))
+        row["rms_ratio_to_sim"][str(n)] = got / sim_rms_half(n, rate, duration)
+    return row
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cases", nargs="+",
+                    default=["1x500", "2x500", "4x500", "1x1000", "2x1000", "4x1000", "1x2000"])
+    ap.add_argument("--duration", type=float, default=10.0)
+    ap.add_argument("--rt-priority", type=int, default=None)
+    ap.add_argument("--json", default=str(HERE / "results" / "axes.json"))
+    args = ap.parse_args()
+    use_vcan = rig.have_vcan()
+    if not use_vcan and os.environ.get(rig.INSIDE_ENV) != "1":
+        if not rig.can_netns():
+            sys.exit("bench/axes.py: no vcan0 here and no root for a private network namespace")
+        cmd = rig.in_private_namespace([sys.executable, *sys.argv])
+        return os.spawnvpe(os.P_WAIT, cmd[0], cmd, {**os.environ, rig.INSIDE_ENV: "1"})
+    if not use_vcan:
+        rig.prepare_private_namespace()
+    bus = rig.VCAN if use_vcan else rig.UDP
+    rt_args = ["--rt-priority", str(args.rt_priority)] if args.rt_priority else []
+    if args.rt_priority:  # the floor under the same scheduling as the pair
+        rt.apply(rt.RealtimeConfig(sched_fifo_priority=args.rt_priority))
+    result: dict = {"bus": bus.interface, "duration_s": args.duration,
+                    "rt_priority": args.rt_priority, "floor": {}, "cases": {}}
+    for case in args.cases:
+        n_axes, rate = int(case.split("x")[0]), float(case.split("x")[1])
+        key = f"{rate:g}"
+        if key not in result["floor"]:
+            f = measure(5.0, 1.0 / rate)
+            result["floor"][key] = f
+            f["late_pct"] = f["over_period_pct"]
+            print(f"floor at {rate:g} Hz: {f['late_pct']:.2f} % wake-ups later than a period, "
+                  f"p99 {f['p99_us']:.0f} us")
+        row = run_case(bus, n_axes, rate, args.duration, rt_args,
+                       HERE / "results" / f"axes-{case}")
+        floor = result["floor"][key]["late_pct"]
+        if "refused" not in row:
+            row["overrun_ratio_to_floor"] = row["overrun_pct"] / floor if floor else None
+            print(f"{n_axes} axes at {rate:g} Hz: overruns {row['overrun_pct']:.2f} % "
+                  f"(floor {floor:.2f} %, x{row['overrun_ratio_to_floor'] or float('nan'):.1f}),"
+                  f" latency p99 {row['latency_us']['p99']:.0f} us, sarcd CPU "
+                  f"{row['cpu_us_per_axis_per_cycle']:.0f} us/axis/cycle, emulator "
+                  f"{row['cpu_pct_emulator']:.0f} %, missed {row['missed_feedback']}, RMS x sim "
+                  + " ".join(f"{v:.2f}" for v in row["rms_ratio_to_sim"].values())
+                  + f", faults {row['faults'] or 'none'}")
+        else:
+            print(f"{n_axes} axes at {rate:g} Hz: refused ({row['refused']})")
+        result["cases"][case] = row
+    Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

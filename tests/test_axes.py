@@ -190,3 +190,17 @@ def test_a_fault_on_axis_two_stops_both_axes_in_that_cycle() -> None:
     assert cmds[first_off][1]["Counter"] == cmds[first_off + 1][1]["Counter"]
     assert [n.state for n in nodes] == [0, 0]  # both drives left disabled, the fault cleared
     spy.bus.shutdown()
+
+
+def test_record_is_one_csv_per_axis_named_by_node() -> None:
+    from sarcd.cli.daemon import record_paths
+
+    assert record_paths("out/rec.csv", [1]) == {1: Path("out/rec.csv")}
+    assert record_paths("out/rec.csv", [1, 3]) == {1: Path("out/rec-node1.csv"),
+                                                   3: Path("out/rec-node3.csv")}
+
+
+def test_emulator_refuses_a_node_given_twice() -> None:
+    from drive_emulator.cli import main
+
+    assert main(["--interface", "virtual", "--iface", new_channel(), "--nodes", "1,1"]) == 2

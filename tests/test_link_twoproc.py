@@ -99,40 +99,46 @@ def test_injected_bad_frames_are_counted(bus: str, tmp_path: Path) -> None:
     assert s["bad_frames"]["out_of_range"] == 5
 
 
-def sim_rms_half(node: int, rate: float, bus: str) -> float:
+def sim_rms_half(node: int, rate: float, bus: str, n_axes: int) -> float:
     """Axis ``node``'s own sarc-sim sampled run: its reference, its motor, the run's rate."""
     from dataclasses import replace
 
     from sarcd import sim, trajectory
     from sarcd.metrics import summary as record_summary
     from sarcd.schema import build
-    from tests.twoproc import TWO_AXES, TWO_AXES_DURATION
+    from tests.twoproc import AXES, AXES_DURATION, plant_rate
 
     scn = sim.load_scenario("paper")
-    traj, motor = TWO_AXES[node]
+    traj, motor = AXES[node]
     plant = scn.plant
     if bus == "vcan" and os.environ.get("SARC_VCAN_EMULATOR_CONFIG"):  # the guest's plant rate
         plant = replace(plant, rate_hz=1000.0)
+    plant = replace(plant, rate_hz=plant_rate(n_axes, plant.rate_hz))
     plant = replace(plant, motor=build(type(plant.motor), {**{"J": plant.motor.J,
                                                              "B": plant.motor.B}, **motor}))
     scn = replace(scn, trajectory=trajectory.parse(traj), plant=plant, control_rate_hz=rate,
-                  duration=TWO_AXES_DURATION)
+                  duration=AXES_DURATION)
     res = sim.run(scn)
     return record_summary(res["columns"], res["period"])["rms_error_half"]
 
 
-@pytest.mark.parametrize("bus", BUSES)
-def test_two_axes_on_one_bus_each_track_like_their_own_simulation(bus: str,
-                                                                  tmp_path: Path) -> None:
-    r = scenario("two_axes", bus, tmp_path)
+@pytest.mark.parametrize(("bus", "n"), [
+    *[pytest.param(b.values[0], 2, marks=b.marks) for b in BUSES],
+    pytest.param("netns-udp", 4, marks=BUSES[0].marks)])
+def test_axes_on_one_bus_each_track_like_their_own_simulation(bus: str, n: int,
+                                                              tmp_path: Path) -> None:
+    """Two axes on either bus; four at 500 Hz on the host (the guest's emulator cannot
+    integrate four plants in real time)."""
+    r = scenario({2: "two_axes", 4: "four_axes"}[n], bus, tmp_path)
     rate = VCAN_RATE if bus == "vcan" else 500.0
     s = r["summary"]
     assert r["sarcd_rc"] == 0 and s["faults"] == {}, s
-    # One Sync per cycle served both drives: each answered every one it saw.
-    frames = r["emulator"]["nodes"]
-    assert frames["1"]["frames"]["sync"] == frames["2"]["frames"]["sync"] >= s["cycles"]
-    for node in ("1", "2"):
-        got, ref = s["axes"][node]["rms_error_half"], sim_rms_half(int(node), rate, bus)
+    nodes = [str(k) for k in range(1, n + 1)]
+    # One Sync per cycle served every drive: each answered every one it saw.
+    syncs = {r["emulator"]["nodes"][k]["frames"]["sync"] for k in nodes}
+    assert len(syncs) == 1 and syncs.pop() >= s["cycles"]
+    for node in nodes:
+        got, ref = s["axes"][node]["rms_error_half"], sim_rms_half(int(node), rate, bus, n)
         # On the host 1.5x of the axis's own simulation; the guest's 2 ms latency at 50 Hz
         # adds a delay the simulator lacks (module doc), as for one axis.
         assert got <= (1.5 * ref if bus == "netns-udp" else 4e-3), (node, got, ref)

@@ -190,25 +190,44 @@ def notify(bus: rig.Bus, out: Path, rate: float, emu: list[str]) -> dict:
             "summary": json.loads((out / "summary.json").read_text())}
 
 
-# Two axes on one bus: node 2 follows another reference on a lighter motor than node 1's.
-TWO_AXES = {1: ({"kind": "cosine", "amplitude": 0.2, "omega": 5.0, "offset": -0.2}, {}),
-            2: ({"kind": "sine", "amplitude": 0.3, "omega": 2.0}, {"J": 1.2, "B": 6.0})}
-TWO_AXES_DURATION = 5.0
+# Axes on one bus, node n: its own reference and motor (node 1 the paper's).
+AXES = {1: ({"kind": "cosine", "amplitude": 0.2, "omega": 5.0, "offset": -0.2}, {}),
+        2: ({"kind": "sine", "amplitude": 0.3, "omega": 2.0}, {"J": 1.2, "B": 6.0}),
+        3: ({"kind": "cosine", "amplitude": 0.1, "omega": 3.0, "offset": 0.1}, {"J": 3.0}),
+        4: ({"kind": "sine", "amplitude": 0.2, "omega": 4.0}, {"J": 1.5, "B": 12.0})}
+AXES_DURATION = 5.0
+# One Python process integrating four plants at 20 kHz each does not keep real time on this
+# 2-core VM beside sarcd; at 5 kHz it does. The test's simulator runs use the same rate.
+MANY_AXES_PLANT_HZ = 5000.0
+
+
+def plant_rate(n: int, configured: float) -> float:
+    return min(configured, MANY_AXES_PLANT_HZ) if n > 2 else configured
 
 
 def two_axes(bus: rig.Bus, out: Path, rate: float, emu: list[str]) -> dict:
-    """One sarcd for two axes (its ``axes:``), one drive-emulator --nodes 1,2 for both."""
+    return several_axes(2, bus, out, rate, emu)
+
+
+def four_axes(bus: rig.Bus, out: Path, rate: float, emu: list[str]) -> dict:
+    return several_axes(4, bus, out, rate, emu)
+
+
+def several_axes(n: int, bus: rig.Bus, out: Path, rate: float, emu: list[str]) -> dict:
+    """One sarcd for n axes (its ``axes:``), one drive-emulator --nodes 1..n for all."""
+    axes = {k: v for k, v in AXES.items() if k <= n}
     sarcd = read_config(SARCD_EXTRA)
-    sarcd["axes"] = [{"node_id": n, "trajectory": traj} for n, (traj, _) in TWO_AXES.items()]
+    sarcd["axes"] = [{"node_id": k, "trajectory": traj} for k, (traj, _) in axes.items()]
     drive = read_config(emu)
     plant = drive.get("plant", {})
-    drive["axes"] = [{"node_id": n, "plant": {**plant, "motor": {**plant.get("motor", {}),
+    plant["rate_hz"] = plant_rate(n, plant.get("rate_hz", 20000.0))
+    drive["axes"] = [{"node_id": k, "plant": {**plant, "motor": {**plant.get("motor", {}),
                                                                   **motor}}}
-                     for n, (_, motor) in TWO_AXES.items()]
+                     for k, (_, motor) in axes.items()]
     (out / "sarcd-axes.yaml").write_text(yaml.safe_dump(sarcd))
     (out / "emulator-axes.yaml").write_text(yaml.safe_dump(drive))
-    nodes = ",".join(map(str, TWO_AXES))
-    return rig.run_pair(bus, out, TWO_AXES_DURATION,
+    nodes = ",".join(map(str, axes))
+    return rig.run_pair(bus, out, AXES_DURATION,
                         ["--rate", str(rate), "--config", str(out / "sarcd-axes.yaml")],
                         ["--config", str(out / "emulator-axes.yaml"), "--nodes", nodes])
 
@@ -220,7 +239,8 @@ def read_config(args: list[str]) -> dict:
     return yaml.safe_load(Path(args[args.index("--config") + 1]).read_text()) or {}
 
 
-SCENARIOS = {"converge": converge, "two_axes": two_axes, "watchdog_on_sigkill": watchdog_on_sigkill,
+SCENARIOS = {"converge": converge, "two_axes": two_axes, "four_axes": four_axes,
+             "watchdog_on_sigkill": watchdog_on_sigkill,
              "silent_drive": silent_drive, "bad_frames": bad_frames,
              "candump_capture": candump_capture, "notify": notify}
 

@@ -15,6 +15,7 @@ from sarcd.bus import open_bus
 from sarcd.config import BusConfig
 from sarcd.daemon import DaemonConfig, bus_load_pct, check
 from sarcd.daemon.settings import AxisConfig, axes_of, link_frames, reload_changes
+from sarcd.link.base import receive_ids
 from sarcd.metrics import summary as record_summary
 from sarcd.plant.motor import MotorParams
 from sarcd.plant.plant import PlantParams
@@ -96,7 +97,7 @@ def test_bus_load_counts_every_axis_and_names_the_numbers() -> None:
 
 
 def test_receive_filters_pass_only_the_axes_frames() -> None:
-    ids = sorted({f.can_id for f in link_frames(two_axis_config()) if f.rx})
+    ids = receive_ids(link_frames(two_axis_config()))
     assert ids == [0x100, 0x111, 0x112, 0x121, 0x122, 0x701, 0x702, 0x711, 0x712]
     ch = new_channel()
     bus = open_bus(BusConfig(interface="virtual", channel=ch), ids)

@@ -31,6 +31,7 @@ from sarcd.cli.common import (
 )
 from sarcd.daemon import RUNNING, STATE_NAMES, Daemon, DaemonConfig, StartupError, check
 from sarcd.daemon.settings import axes_of, link_frames
+from sarcd.link.base import receive_ids
 from sarcd.notify import Notifier
 from sarcd.record import write_csv
 from sarcd.schema import ConfigError
@@ -186,7 +187,7 @@ def open_with_retry(cfg: DaemonConfig, wait_s: float, notifier: Notifier) -> Any
     ``wait_s`` > 0 retry with doubling back-off, logging each try."""
     deadline = time.monotonic() + wait_s
     delay = 0.1
-    ids = sorted({f.can_id for f in link_frames(cfg) if f.rx})
+    ids = receive_ids(link_frames(cfg))
     while True:
         try:
             return open_bus(cfg.bus, ids)

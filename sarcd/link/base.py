@@ -36,6 +36,11 @@ class FrameSpec:
     rx: bool = True  # the daemon receives it (so it belongs in the kernel filters)
 
 
+def receive_ids(frames: Sequence[FrameSpec]) -> list[int]:
+    """The frame IDs the daemon must receive: its kernel receive filters."""
+    return sorted({f.can_id for f in frames if f.rx})
+
+
 class LinkError(RuntimeError):
     """A fault the link sees outside a sample: another master on a node, the bus gone, a
     refusal during bring-up. ``node`` is None when the whole bus is concerned."""
@@ -54,10 +59,6 @@ class Link(ABC):
         self.bad_frames: Counter[str] = Counter()  # ignored frames, by kind
         self.send_errors = 0
         self.drive_status: dict[int, dict[str, float]] = {}  # latest drive report, by node
-
-    def receive_ids(self) -> list[int]:
-        """The frame IDs the daemon must receive: its kernel receive filters."""
-        return sorted({f.can_id for f in self.frames() if f.rx})
 
     @abstractmethod
     def frames(self) -> list[FrameSpec]:

@@ -196,13 +196,14 @@ AXES = {1: ({"kind": "cosine", "amplitude": 0.2, "omega": 5.0, "offset": -0.2}, 
         3: ({"kind": "cosine", "amplitude": 0.1, "omega": 3.0, "offset": 0.1}, {"J": 3.0}),
         4: ({"kind": "sine", "amplitude": 0.2, "omega": 4.0}, {"J": 1.5, "B": 12.0})}
 AXES_DURATION = 5.0
-# One Python process integrating four plants at 20 kHz each does not keep real time on this
-# 2-core VM beside sarcd; at 5 kHz it does. The test's simulator runs use the same rate.
-MANY_AXES_PLANT_HZ = 5000.0
 
 
 def plant_rate(n: int, configured: float) -> float:
-    return min(configured, MANY_AXES_PLANT_HZ) if n > 2 else configured
+    """Each of n plants in one emulator process integrates at 1/n of the configured rate, so
+    the process does the work of one drive: four plants at 20 kHz each did not keep real time
+    on this 2-core VM beside sarcd, nor two at 1 kHz in the emulated vcan guest. The tests'
+    simulator runs use the same rate."""
+    return configured / n
 
 
 def two_axes(bus: rig.Bus, out: Path, rate: float, emu: list[str]) -> dict:

@@ -1,11 +1,13 @@
-"""sarcd: the SARC servo daemon. Runs the controller at a fixed rate over a CAN bus.
+"""sarcd: the SARC servo daemon. Runs the controller at a fixed rate over a CAN bus, for one
+axis or every axis of its config (axes:).
 
-Each cycle it sends Sync, waits for the drive's DriveFeedback, runs the control law and sends
-CurrentCommand. On SIGINT/SIGTERM, at --duration, or on a fault it commands zero current and
-disables the drive before exiting. SIGHUP re-reads --config and applies changed gains at a cycle
-boundary, keeping the adaptation; a file that is invalid or changes anything else is rejected
-and the old configuration stays. Under systemd (Type=notify) it reports READY once the first
-valid feedback has arrived, pings the watchdog from healthy cycles, and sends STATUS lines."""
+Each cycle it sends one Sync for every drive, waits for each drive's DriveFeedback, runs each
+axis's law and sends each CurrentCommand. On SIGINT/SIGTERM, at --duration, or on a fault of any
+axis it commands zero current and disables every drive before exiting. SIGHUP re-reads --config
+and applies changed gains at a cycle boundary, keeping the adaptation; a file that is invalid or
+changes anything else is rejected and the old configuration stays. Under systemd (Type=notify)
+it reports READY once every axis has sent valid feedback, pings the watchdog from healthy
+cycles, and sends STATUS lines."""
 
 from __future__ import annotations
 

@@ -217,9 +217,15 @@ def four_axes(bus: rig.Bus, out: Path, rate: float, emu: list[str]) -> dict:
 def several_axes(n: int, bus: rig.Bus, out: Path, rate: float, emu: list[str]) -> dict:
     """One sarcd for n axes (its ``axes:``), one drive-emulator --nodes 1..n for all."""
     axes = {k: v for k, v in AXES.items() if k <= n}
+    # These runs are about tracking: like config/sarcd-vm.yaml, they ride through this VM's
+    # stalls (100 missed cycles, a 200 ms drive watchdog); the trips have their own tests.
     sarcd = read_config(SARCD_EXTRA)
+    loop = sarcd.setdefault("loop", {})
+    loop["max_missed_feedback"] = max(loop.get("max_missed_feedback", 0), 100)
     sarcd["axes"] = [{"node_id": k, "trajectory": traj} for k, (traj, _) in axes.items()]
     drive = read_config(emu)
+    watchdog = drive.setdefault("drive", {})
+    watchdog["watchdog_ms"] = max(watchdog.get("watchdog_ms", 0.0), 200.0)
     plant = drive.get("plant", {})
     plant["rate_hz"] = plant_rate(n, plant.get("rate_hz", 20000.0))
     drive["axes"] = [{"node_id": k, "plant": {**plant, "motor": {**plant.get("motor", {}),

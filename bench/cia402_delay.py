@@ -19,8 +19,8 @@ from collections import deque
 from dataclasses import replace
 from pathlib import Path
 
-from drive_emulator.plant import Plant
 from sarcd import config, sim, trajectory
+from sarcd.plant.plant import Plant
 from sarcd.units import position_from_counts
 
 CURRENT_STEP = 0.002  # A: 1/1000 of 0.2 Nm at 0.1 Nm/A (the emulated drive's defaults)

@@ -26,12 +26,12 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
-from drive_emulator.encoder import counts  # noqa: E402
-from drive_emulator.friction import FrictionModel  # noqa: E402
-from drive_emulator.lugre import LugreParams  # noqa: E402
-from drive_emulator.plant import Plant, PlantParams  # noqa: E402
 from sarcd import sim, trajectory  # noqa: E402
 from sarcd.metrics import summary  # noqa: E402
+from sarcd.plant.encoder import counts  # noqa: E402
+from sarcd.plant.friction import FrictionModel  # noqa: E402
+from sarcd.plant.lugre import LugreParams  # noqa: E402
+from sarcd.plant.plant import Plant, PlantParams  # noqa: E402
 from sarcd.schema import as_dict  # noqa: E402
 
 

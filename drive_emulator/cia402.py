@@ -24,9 +24,9 @@ from canopen import objectdictionary
 from canopen.sdo import SdoAbortedError
 
 from drive_emulator.cia402_power import PowerMachine, PowerState
-from drive_emulator.plant import Plant, PlantParams  # moves to sarcd.plant.plant on `axes`
 from sarcd.link.cia402 import DEFAULT_EDS
 from sarcd.link.pdo_codec import MappingError, PdoCodec, entries_from_od
+from sarcd.plant.plant import Plant, PlantParams
 from sarcd.schema import option
 
 log = logging.getLogger("drive-emulator.cia402")

@@ -18,14 +18,17 @@ import can
 
 from drive_emulator.config import EmulatorConfig
 from drive_emulator.faults import Injector
-from drive_emulator.plant import Plant
+from sarcd.plant.plant import Plant
 from sarcd.protocol import FrameError, Protocol
 from sarcd.rt import freeze_heap
+from sarcd.states import DriveFault, DriveState
 
 log = logging.getLogger("drive-emulator")
 
-DISABLED, ENABLED, FAULT = 0, 1, 2
-FAULT_NONE, FAULT_TIMEOUT, FAULT_OVERCURRENT, FAULT_ENCODER = 0, 1, 2, 3
+DISABLED, ENABLED, FAULT = DriveState.Disabled, DriveState.Enabled, DriveState.Fault
+FAULT_NONE, FAULT_TIMEOUT, FAULT_OVERCURRENT, FAULT_ENCODER = (
+    DriveFault.NoFault, DriveFault.CommandTimeout, DriveFault.OverCurrent, DriveFault.EncoderError)
+SYNC_EVERY_NODE = 0  # the node field of the one Sync that serves every drive
 
 
 class DriveNode:
@@ -78,7 +81,7 @@ class DriveNode:
         except FrameError as exc:
             self.counts[f"bad_{exc.kind}"] += 1
             return
-        if node != self.proto.node_id:
+        if node != self.proto.node_id and not (name == "Sync" and node == SYNC_EVERY_NODE):
             self.counts["other_node"] += 1
             return
         if name == "Sync":

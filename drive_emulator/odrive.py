@@ -27,10 +27,10 @@ from dataclasses import dataclass
 import can
 
 from drive_emulator.odrive_state import ODriveParams, ODriveState
+from sarcd.odrive_protocol import odrive_protocol
 
 # The one place the plant is imported from (it moves to sarcd.plant.plant on the axes branch).
-from drive_emulator.plant import Plant, PlantParams
-from sarcd.odrive_protocol import odrive_protocol
+from sarcd.plant.plant import Plant, PlantParams
 from sarcd.schema import option
 from sarcd.units import position_from_counts
 

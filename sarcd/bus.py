@@ -7,6 +7,8 @@ import errno
 import os
 import secrets
 import time
+from collections.abc import Sequence
+from typing import Any
 
 import can
 
@@ -64,10 +66,16 @@ class DropOwnEchoes(can.BusABC):
         self.inner.shutdown()
 
 
-def open_bus(cfg: BusConfig) -> can.BusABC:
-    kwargs = {}
+def open_bus(cfg: BusConfig, receive_ids: Sequence[int] | None = None) -> can.BusABC:
+    """The bus; with ``receive_ids``, python-can ``can_filters`` passing only those standard
+    IDs (on SocketCAN the kernel's CAN_RAW filters; elsewhere python-can filters in user
+    space)."""
+    kwargs: dict[str, Any] = {}
     if cfg.bitrate is not None and cfg.interface not in LINK_CONFIGURED:
         kwargs["bitrate"] = cfg.bitrate
+    if receive_ids is not None:
+        kwargs["can_filters"] = [{"can_id": i, "can_mask": 0x7FF, "extended": False}
+                                 for i in receive_ids]
     try:
         bus = can.Bus(interface=cfg.interface, channel=cfg.channel, **kwargs)
     except OSError as exc:
@@ -79,6 +87,9 @@ def open_bus(cfg: BusConfig) -> can.BusABC:
                     "type vcan')")
         raise BusOpenError(f"cannot open {cfg.interface} bus {cfg.channel!r}: "
                            f"{exc.strerror or exc}{hint}") from exc
-    except (can.CanError, ValueError, ImportError, NotImplementedError) as exc:
+    except ImportError as exc:  # udp_multicast's msgpack is the ``udp`` extra
+        raise BusOpenError(f"cannot open {cfg.interface} bus {cfg.channel!r}: {exc} (pip "
+                           "install 'sarcd[udp]' for udp_multicast)") from exc
+    except (can.CanError, ValueError, NotImplementedError) as exc:
         raise BusOpenError(f"cannot open {cfg.interface} bus {cfg.channel!r}: {exc}") from exc
     return DropOwnEchoes(bus) if cfg.interface == "udp_multicast" else bus

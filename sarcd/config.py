@@ -13,7 +13,7 @@ from typing import Any, TypeVar
 import yaml
 
 from sarcd import trajectory
-from sarcd.control import Controller, PDController, PDParams, SarcController, SarcParams
+from sarcd.control import LAWS, Controller, PDParams, SarcParams
 from sarcd.control.sarc import PAPER_SAFEGUARDS
 from sarcd.schema import ConfigError, as_dict, build, option
 
@@ -23,7 +23,8 @@ C = TypeVar("C")
 
 @dataclass(frozen=True)
 class LawConfig:
-    controller: str = option("sarc", choices=("sarc", "pd"), doc="which law runs")
+    controller: str = option("sarc", choices=tuple(LAWS), doc="which law runs (its section "
+                                                              "holds its parameters)")
     preset: str = option("default", choices=("default", "paper"),
                          doc="paper: SARC safeguards off, as printed (stuck band kept)")
     sarc: SarcParams = option(SarcParams(), doc="SARC law")
@@ -43,10 +44,14 @@ def read_yaml(path: str | Path) -> Any:
 
 
 def from_dict(cls: type[C], data: Any, source: str) -> C:
-    """Build a top-level config (kind-tagged sections such as ``trajectory`` by their kind)."""
-    if data is not None and not isinstance(data, dict):
+    """Build a top-level config. A class with an ``expand(data, source)`` hook first fills in
+    what its sections inherit from the top level (sarcd's ``axes:``)."""
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
         raise ConfigError(source, "", "expected a mapping at the top level")
-    return build(cls, data, source)
+    expand = getattr(cls, "expand", None)
+    return build(cls, expand(data, source) if expand is not None else data, source)
 
 
 def load(cls: type[C], path: str | Path) -> C:
@@ -73,9 +78,8 @@ def override(section: C, source: str, **values: Any) -> C:
 
 def make_controller(cfg: LawConfig) -> Controller:
     cfg = with_preset(cfg)
-    if cfg.controller == "pd":
-        return PDController(cfg.pd)
-    return SarcController(cfg.sarc)
+    _params, controller = LAWS[cfg.controller]
+    return controller(getattr(cfg, cfg.controller))
 
 
 @dataclass(frozen=True)

@@ -36,54 +36,50 @@ class Mutation:
 SAFETY = "tests/test_safety_frames.py"
 SIM = "tests/test_sim_safety.py"
 MUTATIONS = [
-    Mutation("every fault ends with zero current and Enable 0", "sarcd/daemon.py",
-             "        self._set_state(FAULT)\n        self.send_command(0.0, enable=False)\n",
-             "        self._set_state(FAULT)\n"
-             "        self.send_command(self.last_current, enable=True)\n",
+    Mutation("every fault ends with zero current and Enable 0", "sarcd/daemon/core.py",
+             "        self._set_state(FAULT)\n        self.link.disarm()\n",
+             "        self._set_state(FAULT)\n        for axis in self.axes:\n"
+             "            self.link.command(axis.node, axis.last_current, True)\n",
              (f"{SAFETY}::test_every_frame_from_the_fault_on_is_zero_current_enable_0",
               f"{SIM}::test_every_fault_ends_in_zero_current_enable_0")),
-    Mutation("missing feedback holds the last command", "sarcd/daemon.py",
-             "                           self.last_current)\n"
-             "            self.send_command(self.last_current, enable=True)\n",
-             "                           self.last_current)\n"
-             "            self.send_command(0.0, enable=True)\n",
+    Mutation("missing feedback holds the last command", "sarcd/daemon/axis.py",
+             "self.node, k & 0xFF, self.last_current)\n"
+             "            return self.last_current, False\n",
+             "self.node, k & 0xFF, self.last_current)\n"
+             "            return 0.0, False\n",
              (f"{SAFETY}::test_a_missed_feedback_holds_the_last_command_and_pings_no_watchdog",
               f"{SIM}::test_drops_are_held_counted_and_never_feed_the_watchdog")),
-    Mutation("Enable 0 at start-up clears a latched drive after a restart", "sarcd/daemon.py",
-             "        self.send_command(0.0, enable=False)  # output off, and clear a fault "
-             "latched earlier\n",
-             "",
+    Mutation("Enable 0 at start-up clears a latched drive after a restart",
+             "sarcd/link/native.py",
+             "then waits for their first feedback.\"\"\"\n        self.disarm()\n",
+             "then waits for their first feedback.\"\"\"\n",
              (f"{SAFETY}::test_start_up_enable_0_clears_a_drive_latched_by_an_earlier_run",
               f"{SIM}::test_start_up_enable_0_clears_a_latched_drive")),
-    Mutation("a non-finite estimate trips NonFinite", "sarcd/daemon.py",
+    Mutation("a non-finite estimate trips NonFinite", "sarcd/daemon/axis.py",
              "if not (math.isfinite(out.current) and all(map(math.isfinite, est.values()))):",
              "if not math.isfinite(out.current):",
              (f"{SAFETY}::test_a_non_finite_estimate_trips_non_finite",
               f"{SIM}::test_a_non_finite_estimate_trips_non_finite")),
-    Mutation("SIGHUP reload keeps the adaptation state", "sarcd/daemon.py",
-             "        self.ctrl = config.make_controller(new)\n",
-             "        self.ctrl = config.make_controller(new)\n"
+    Mutation("SIGHUP reload keeps the adaptation state", "sarcd/daemon/axis.py",
+             "        self.ctrl = config.make_controller(cfg)\n",
+             "        self.ctrl = config.make_controller(cfg)\n"
              "        self.law_state = self.ctrl.initial()\n",
              (f"{SAFETY}::test_reload_keeps_the_adaptation_state_on_the_bus",
               f"{SIM}::test_reload_to_the_same_gains_leaves_the_bus_unchanged")),
-    Mutation("the bus-load check refuses a rate over max_load_pct", "sarcd/daemon.py",
+    Mutation("the bus-load check refuses a rate over max_load_pct", "sarcd/daemon/settings.py",
              "    if load > cfg.bus.max_load_pct:\n",
              "    if load > 100.0:\n",
              (f"{SAFETY}::test_bus_load_check_refuses_just_above_max_load_pct",)),
-    Mutation("WATCHDOG=1 only from healthy cycles", "sarcd/daemon.py",
-             "            self.send_command(self.last_current, enable=True)\n            return\n"
-             "        fb, t_rx = got\n",
-             "            self.send_command(self.last_current, enable=True)\n"
-             "            if self.on_healthy_cycle is not None:\n"
-             "                self.on_healthy_cycle()\n            return\n"
-             "        fb, t_rx = got\n",
+    Mutation("WATCHDOG=1 only from healthy cycles", "sarcd/daemon/core.py",
+             "        if healthy and self.on_healthy_cycle is not None:\n",
+             "        if self.on_healthy_cycle is not None:\n",
              (f"{SAFETY}::test_a_missed_feedback_holds_the_last_command_and_pings_no_watchdog",
               f"{SIM}::test_drops_are_held_counted_and_never_feed_the_watchdog")),
     Mutation("Psi^ adapts", "sarcd/control/sarc.py",
              "drive = ar if ar > g.psi_deadzone else 0.0",
              "drive = 0.0",
              ("tests/test_law_exact.py",)),
-    Mutation("--stats uses the real CRC-15", "sarcd/busstats.py",
+    Mutation("--stats uses the real CRC-15", "sarcd/inspect/busstats.py",
              "crc ^= 0x4599", "crc ^= 0x4DD9",
              ("tests/test_crc15.py",)),
     Mutation("the trapezoid's acceleration", "sarcd/trajectory.py",
@@ -100,7 +96,7 @@ MUTATIONS = [
              ("tests/test_loop.py",
               f"{SAFETY}::test_a_stall_skips_slots_and_never_bursts_syncs",
               f"{SIM}::test_a_stall_skips_exactly_its_slots_and_never_bursts")),
-    Mutation("stale-counter feedback is ignored", "sarcd/daemon.py",
+    Mutation("stale-counter feedback is ignored", "sarcd/link/native.py",
              '                self.bad_frames["stale_counter"] += 1\n'
              "                return None\n",
              '                self.bad_frames["stale_counter"] += 1\n',
@@ -109,9 +105,9 @@ MUTATIONS = [
     Mutation("the adaptation sign ((B+k)^ update)", "sarcd/control/sarc.py",
              "Bk -= dt * (o1[1] * v * r", "Bk += dt * (o1[1] * v * r",
              ("tests/test_control.py",)),
-    Mutation("FeedbackLost after max_missed_feedback misses", "sarcd/daemon.py",
-             "if self.consecutive_missed >= self.cfg.loop.max_missed_feedback:",
-             "if self.consecutive_missed > self.cfg.loop.max_missed_feedback:",
+    Mutation("FeedbackLost after max_missed_feedback misses", "sarcd/daemon/axis.py",
+             "if self.consecutive_missed >= self.max_missed:",
+             "if self.consecutive_missed > self.max_missed:",
              (f"{SAFETY}::test_feedback_lost_after_exactly_max_missed_with_the_command_held",
               f"{SIM}::test_feedback_lost_after_exactly_max_missed_with_the_command_held")),
 ]

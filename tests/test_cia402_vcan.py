@@ -20,7 +20,7 @@ import cantools
 import pytest
 
 from sarcd import rig
-from sarcd.candump import parse_line
+from sarcd.inspect.candump import parse_line
 
 ROOT = Path(__file__).resolve().parent.parent
 DBC = cantools.database.load_file(str(ROOT / "dbc" / "cia402.dbc"))

@@ -7,7 +7,7 @@ from dataclasses import replace
 
 import pytest
 
-from sarcd.daemon import DaemonConfig, ReloadError, bus_load_pct, check, reload_changes
+from sarcd.daemon.settings import DaemonConfig, ReloadError, bus_load_pct, check, reload_changes
 from sarcd.schema import ConfigError
 
 
@@ -26,8 +26,8 @@ def test_the_refusal_names_file_key_figures_and_remedy() -> None:
     with pytest.raises(ConfigError) as info:
         check(cfg, "/etc/sarcd/sarcd.yaml")
     assert str(info.value) == (
-        "/etc/sarcd/sarcd.yaml: loop.rate_hz: 3000 Hz needs up to 90% of 1000000 bit/s, above "
-        "bus.max_load_pct 80%; lower the rate or raise the bitrate")
+        "/etc/sarcd/sarcd.yaml: loop.rate_hz: 1 axis at 3000 Hz needs up to 90% of 1000000 bit/s, "
+        "above bus.max_load_pct 80%; lower the rate, drive fewer axes or raise the bitrate")
     slow = replace(cfg, bus=replace(cfg.bus, bitrate=500_000), loop=replace(cfg.loop,
                                                                           rate_hz=1500.0))
     with pytest.raises(ConfigError, match="1500 Hz needs up to 91% of 500000 bit/s"):
@@ -58,7 +58,7 @@ def test_reload_refuses_what_needs_a_restart_and_says_which() -> None:
     moved = replace(cfg, bus=replace(cfg.bus, node_id=3), counts_per_rev=4096)
     with pytest.raises(ReloadError) as info:
         reload_changes(cfg, moved)
-    assert str(info.value) == "bus, counts_per_rev changed; that needs a restart"
+    assert str(info.value) == "counts_per_rev, bus changed; that needs a restart"
     started = replace(cfg, sarc=replace(cfg.sarc, initial=replace(cfg.sarc.initial, J=3.0)))
     with pytest.raises(ReloadError) as info:
         reload_changes(cfg, started)

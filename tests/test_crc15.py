@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from sarcd.busstats import _bits, _crc15
+from sarcd.inspect.busstats import _bits, _crc15
 
 
 def test_crc15_is_the_can_polynomial() -> None:

@@ -101,16 +101,64 @@ def test_injected_bad_frames_are_counted(bus: str, tmp_path: Path) -> None:
     r = scenario("bad_frames", bus, tmp_path)
     s = r["summary"]
     assert r["sarcd_rc"] == 0 and s["faults"] == {}
-    assert s["bad_frames"]["unknown_id"] == 5
+    # The receive filters keep the unknown ID out (the kernel's on SocketCAN, python-can's
+    # on udp_multicast): it never reaches sarcd, so it is not counted.
+    assert "unknown_id" not in s["bad_frames"]
     assert s["bad_frames"]["wrong_length"] == 5
     assert s["bad_frames"]["out_of_range"] == 5
+
+
+def sim_rms_half(node: int, rate: float, bus: str, n_axes: int) -> float:
+    """Axis ``node``'s own sarc-sim sampled run: its reference, its motor, the run's rate."""
+    from dataclasses import replace
+
+    from sarcd import sim, trajectory
+    from sarcd.metrics import summary as record_summary
+    from sarcd.schema import build
+    from tests.twoproc import AXES, AXES_DURATION, plant_rate
+
+    scn = sim.load_scenario("paper")
+    traj, motor = AXES[node]
+    plant = scn.plant
+    if bus == "vcan" and os.environ.get("SARC_VCAN_EMULATOR_CONFIG"):  # the guest's plant rate
+        plant = replace(plant, rate_hz=1000.0)
+    plant = replace(plant, rate_hz=plant_rate(n_axes, plant.rate_hz))
+    plant = replace(plant, motor=build(type(plant.motor), {**{"J": plant.motor.J,
+                                                             "B": plant.motor.B}, **motor}))
+    scn = replace(scn, trajectory=trajectory.parse(traj), plant=plant, control_rate_hz=rate,
+                  duration=AXES_DURATION)
+    res = sim.run(scn)
+    return record_summary(res["columns"], res["period"])["rms_error_half"]
+
+
+@pytest.mark.parametrize(("bus", "n"), [
+    *[pytest.param(b.values[0], 2, marks=b.marks) for b in BUSES],
+    pytest.param("netns-udp", 4, marks=BUSES[0].marks)])
+def test_axes_on_one_bus_each_track_like_their_own_simulation(bus: str, n: int,
+                                                              tmp_path: Path) -> None:
+    """Two axes on either bus; four at 500 Hz on the host (the guest's emulator cannot
+    integrate four plants in real time)."""
+    r = scenario({2: "two_axes", 4: "four_axes"}[n], bus, tmp_path)
+    rate = VCAN_RATE if bus == "vcan" else 500.0
+    s = r["summary"]
+    assert r["sarcd_rc"] == 0 and s["faults"] == {}, s
+    nodes = [str(k) for k in range(1, n + 1)]
+    # One Sync per cycle served every drive: each answered every one it saw.
+    syncs = {r["emulator"]["nodes"][k]["frames"]["sync"] for k in nodes}
+    assert len(syncs) == 1 and syncs.pop() >= s["cycles"]
+    for node in nodes:
+        got, ref = s["axes"][node]["rms_error_half"], sim_rms_half(int(node), rate, bus, n)
+        # On the host 1.5x of the axis's own simulation; the guest's 2 ms latency at 50 Hz
+        # adds a delay the simulator lacks (module doc), as for one axis.
+        assert got <= (1.5 * ref if bus == "netns-udp" else 4e-3), (node, got, ref)
+        assert Path(tmp_path / f"record-node{node}.csv").exists()
 
 
 @pytest.mark.vcan
 @NEED_VCAN
 @pytest.mark.skipif(shutil.which("candump") is None, reason="needs can-utils")
 def test_candump_capture_is_decoded_and_replayed(tmp_path: Path) -> None:
-    from sarcd.candump import format_line, parse_line, read_log
+    from sarcd.inspect.candump import format_line, parse_line, read_log
 
     r = scenario("candump_capture", "vcan", tmp_path)
     assert r["sarcd_rc"] == 0 and r["dump_rc"] == 0, r["dump_stderr"]
@@ -121,15 +169,15 @@ def test_candump_capture_is_decoded_and_replayed(tmp_path: Path) -> None:
     st = r["stats"]
     assert st["errors"] == {}  # every frame of the session is in the DBC
     s = r["summary"]
-    assert st["messages"]["Sync[1]"]["count"] >= s["cycles"]
+    assert st["messages"]["Sync[0]"]["count"] >= s["cycles"]
     assert st["messages"]["CurrentCommand[1]"]["count"] >= s["cycles"]
     assert st["messages"]["DriveFeedback[1]"]["count"] >= s["cycles"] - s["missed_feedback"]
     # The rate sarcdump measures is the rate sarcd ran at. Under TCG that falls below
     # VCAN_RATE whenever the guest overruns (one CI run: 28 of 74 cycles, 37 Hz), so the check
     # is against the daemon's own count, not the nominal rate.
-    assert st["messages"]["Sync[1]"]["rate_hz"] == pytest.approx(
+    assert st["messages"]["Sync[0]"]["rate_hz"] == pytest.approx(
         (s["cycles"] - 1) / s["duration_s"], rel=0.1)
-    assert st["messages"]["Sync[1]"]["rate_hz"] <= VCAN_RATE * 1.05
+    assert st["messages"]["Sync[0]"]["rate_hz"] <= VCAN_RATE * 1.05
     # canplayer accepted sarcdump's --log and put the same frames back on vcan0.
     assert r["canplayer_rc"] == 0, r["canplayer_stderr"]
     sent = [(m.arbitration_id, bytes(m.data)) for m in read_log(r["sarcdump_log"])]

@@ -13,7 +13,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from drive_emulator.config import EmulatorConfig
-from drive_emulator.friction import (
+from drive_emulator.node import DriveNode
+from sarcd import config, sim
+from sarcd.plant.friction import (
     FrictionModel,
     FrictionParams,
     Static,
@@ -21,11 +23,9 @@ from drive_emulator.friction import (
     level,
     slipping,
 )
-from drive_emulator.lugre import G_FLOOR, LugreParams, bristle, step
-from drive_emulator.motor import Motor, MotorParams
-from drive_emulator.node import DriveNode
-from drive_emulator.plant import Plant
-from sarcd import config, sim
+from sarcd.plant.lugre import G_FLOOR, LugreParams, bristle, step
+from sarcd.plant.motor import Motor, MotorParams
+from sarcd.plant.plant import Plant
 from sarcd.schema import ConfigError, as_dict, build
 from tests.harness import PROTO, Spy, new_channel
 

@@ -25,7 +25,7 @@ from drive_emulator.odrive_state import (
     IDLE,
     WATCHDOG_TIMER_EXPIRED,
 )
-from sarcd.candump import format_line
+from sarcd.inspect.candump import format_line
 from sarcd.link.base import LinkError, Sample
 from sarcd.link.odrive import ODriveLink, ODriveLinkConfig
 from sarcd.odrive_protocol import DBC_PATH, odrive_protocol

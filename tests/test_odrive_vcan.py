@@ -23,7 +23,7 @@ from pathlib import Path
 import pytest
 
 from sarcd import rig
-from sarcd.candump import parse_line
+from sarcd.inspect.candump import parse_line
 from sarcd.odrive_protocol import DBC_PATH, odrive_protocol
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -28,7 +28,8 @@ def test_dbc_has_the_named_messages_within_classic_can() -> None:
     assert set(NAMES) <= set(P.messages)
     for m in P.db.messages:
         assert m.length <= 8 and not m.is_extended_frame
-        assert m.frame_id & 0xF == 1  # the DBC shows node 1
+        # The DBC shows node 1; the one Sync per cycle is for every node (node field 0).
+        assert m.frame_id & 0xF == (0 if m.name == "Sync" else 1)
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -95,3 +96,17 @@ def test_canmatrix_loads_the_dbc() -> None:
     canmatrix = pytest.importorskip("canmatrix.formats")
     dbs = canmatrix.loadp_flat(str(DEFAULT_DBC))
     assert {f.name for f in dbs.frames} >= set(NAMES)
+
+
+@pytest.mark.parametrize(("message", "signal", "enum"), [
+    ("ControllerStatus", "State", "ControllerState"), ("ControllerStatus", "FaultCode",
+                                                       "ControllerFault"),
+    ("DriveStatus", "State", "DriveState"), ("DriveStatus", "FaultCode", "DriveFault")])
+def test_state_and_fault_enums_are_the_dbc_value_tables(message: str, signal: str,
+                                                        enum: str) -> None:
+    from sarcd import states
+
+    table = P[message].by_name[signal].choices
+    # The DBC's "None" is the enum's NoFault (None is Python's).
+    assert {m.value: m.name for m in getattr(states, enum)} == \
+        {k: "NoFault" if v == "None" else v for k, v in table.items()}

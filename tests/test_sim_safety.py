@@ -276,21 +276,21 @@ def test_tracking_over_the_bus_matches_the_simulator() -> None:
 GOLDEN_LOG = [
     ("INFO", "state WaitFeedback"),
     ("INFO", "state Running"),
-    ("WARNING", "no feedback for cycle 25, holding -21.654 A"),
-    ("WARNING", "implausible feedback in cycle 41 (position 99842, velocity -0.826), "
-                "holding -24.933 A"),
+    ("WARNING", "node 1: no feedback for cycle 25, holding -21.654 A"),
+    ("WARNING", "node 1: implausible feedback in cycle 41 (position 38.2891 rad, velocity "
+                "-0.826 rad/s), holding -24.933 A"),
     ("INFO", "reload applied at cycle 76: sarc (adaptation state kept)"),
     ("ERROR", "reload rejected, running on the old configuration: bus changed; that needs a "
               "restart"),
     ("INFO", "reload applied at cycle 226: no change (adaptation state kept)"),
     ("WARNING", "ignored frame 0x555: unknown_id: 0x555 is not in sarcd.dbc"),
-    ("WARNING", "no feedback for cycle 35, holding 0.541 A (12 more since last report)"),
+    ("WARNING", "node 1: no feedback for cycle 35, holding 0.541 A (12 more since last report)"),
     ("WARNING", "overrun: 1 cycles so far, 7 slots skipped"),
-    ("WARNING", "implausible feedback in cycle 129 (position 99552, velocity -0.991), "
-                "holding -20.181 A (6 more since last report)"),
-    ("WARNING", "no feedback for cycle 31, holding 19.987 A (9 more since last report)"),
+    ("WARNING", "node 1: implausible feedback in cycle 129 (position 38.1779 rad, velocity "
+                "-0.991 rad/s), holding -20.181 A (6 more since last report)"),
+    ("WARNING", "node 1: no feedback for cycle 31, holding 19.987 A (9 more since last report)"),
     ("ERROR", "fault FeedbackLost: 5 cycles without feedback; commanding zero current and "
-              "disabling the drive"),
+              "disabling every drive"),
     ("INFO", "state Fault (FeedbackLost)"),
 ]
 

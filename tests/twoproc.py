@@ -21,6 +21,7 @@ from contextlib import suppress
 from pathlib import Path
 
 import can
+import yaml
 
 from sarcd import rig
 from sarcd.bus import open_bus
@@ -192,7 +193,64 @@ def notify(bus: rig.Bus, out: Path, rate: float, emu: list[str]) -> dict:
             "summary": json.loads((out / "summary.json").read_text())}
 
 
-SCENARIOS = {"converge": converge, "watchdog_on_sigkill": watchdog_on_sigkill,
+# Axes on one bus, node n: its own reference and motor (node 1 the paper's).
+AXES = {1: ({"kind": "cosine", "amplitude": 0.2, "omega": 5.0, "offset": -0.2}, {}),
+        2: ({"kind": "sine", "amplitude": 0.3, "omega": 2.0}, {"J": 1.2, "B": 6.0}),
+        3: ({"kind": "cosine", "amplitude": 0.1, "omega": 3.0, "offset": 0.1}, {"J": 3.0}),
+        4: ({"kind": "sine", "amplitude": 0.2, "omega": 4.0}, {"J": 1.5, "B": 12.0})}
+AXES_DURATION = 5.0
+
+
+def plant_rate(n: int, configured: float) -> float:
+    """Each of n plants in one emulator process integrates at 1/n of the configured rate, so
+    the process does the work of one drive: four plants at 20 kHz each did not keep real time
+    on this 2-core VM beside sarcd, nor two at 1 kHz in the emulated vcan guest. The tests'
+    simulator runs use the same rate."""
+    return configured / n
+
+
+def two_axes(bus: rig.Bus, out: Path, rate: float, emu: list[str]) -> dict:
+    return several_axes(2, bus, out, rate, emu)
+
+
+def four_axes(bus: rig.Bus, out: Path, rate: float, emu: list[str]) -> dict:
+    return several_axes(4, bus, out, rate, emu)
+
+
+def several_axes(n: int, bus: rig.Bus, out: Path, rate: float, emu: list[str]) -> dict:
+    """One sarcd for n axes (its ``axes:``), one drive-emulator --nodes 1..n for all."""
+    axes = {k: v for k, v in AXES.items() if k <= n}
+    # These runs are about tracking: like config/sarcd-vm.yaml, they ride through this VM's
+    # stalls (100 missed cycles, a 200 ms drive watchdog); the trips have their own tests.
+    sarcd = read_config(SARCD_EXTRA)
+    loop = sarcd.setdefault("loop", {})
+    loop["max_missed_feedback"] = max(loop.get("max_missed_feedback", 0), 100)
+    sarcd["axes"] = [{"node_id": k, "trajectory": traj} for k, (traj, _) in axes.items()]
+    drive = read_config(emu)
+    watchdog = drive.setdefault("drive", {})
+    watchdog["watchdog_ms"] = max(watchdog.get("watchdog_ms", 0.0), 200.0)
+    plant = drive.get("plant", {})
+    plant["rate_hz"] = plant_rate(n, plant.get("rate_hz", 20000.0))
+    drive["axes"] = [{"node_id": k, "plant": {**plant, "motor": {**plant.get("motor", {}),
+                                                                  **motor}}}
+                     for k, (_, motor) in axes.items()]
+    (out / "sarcd-axes.yaml").write_text(yaml.safe_dump(sarcd))
+    (out / "emulator-axes.yaml").write_text(yaml.safe_dump(drive))
+    nodes = ",".join(map(str, axes))
+    return rig.run_pair(bus, out, AXES_DURATION,
+                        ["--rate", str(rate), "--config", str(out / "sarcd-axes.yaml")],
+                        ["--config", str(out / "emulator-axes.yaml"), "--nodes", nodes])
+
+
+def read_config(args: list[str]) -> dict:
+    """The YAML of a ``--config FILE`` among these arguments, or an empty mapping."""
+    if "--config" not in args:
+        return {}
+    return yaml.safe_load(Path(args[args.index("--config") + 1]).read_text()) or {}
+
+
+SCENARIOS = {"converge": converge, "two_axes": two_axes, "four_axes": four_axes,
+             "watchdog_on_sigkill": watchdog_on_sigkill,
              "silent_drive": silent_drive, "bad_frames": bad_frames,
              "candump_capture": candump_capture, "notify": notify}
 

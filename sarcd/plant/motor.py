@@ -6,7 +6,7 @@ there the motor sticks if the applied current is within the breakaway level at t
 or slips on in the direction of the current. No Karnopp band is needed, and the sticking time
 does not depend on the step size (tested).
 
-With ``friction.model.kind: lugre`` the step is drive_emulator/lugre.py's instead: no switching,
+With ``friction.model.kind: lugre`` the step is sarcd/plant/lugre.py's instead: no switching,
 the bristle holds the motor while it sticks.
 """
 
@@ -16,8 +16,8 @@ import functools
 import math
 from dataclasses import dataclass
 
-from drive_emulator import lugre
-from drive_emulator.friction import FrictionParams, breakaway, level, slipping
+from sarcd.plant import lugre
+from sarcd.plant.friction import FrictionParams, breakaway, level, slipping
 from sarcd.schema import option
 
 

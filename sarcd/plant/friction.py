@@ -2,7 +2,7 @@
 
 Slipping: tau_f = [tau_st + tau_p(q) - tau_e (1 - exp(-T0 |q'|))] sgn(q') + k_vis q',
 with tau_p(q) = beta1 sin(beta2 q + beta3). Sticking is handled by the motor integrator.
-``model: {kind: lugre}`` replaces the map by LuGre's dynamic friction (drive_emulator/lugre.py),
+``model: {kind: lugre}`` replaces the map by LuGre's dynamic friction (sarcd/plant/lugre.py),
 whose steady state is this map.
 """
 
@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from drive_emulator.lugre import LugreParams
+from sarcd.plant.lugre import LugreParams
 from sarcd.schema import Tagged, option
 
 

@@ -1,0 +1,287 @@
+"""The control cycle and its safety state machine, for every axis on the bus.
+
+Each cycle (ros2_control's read/update/write): the link starts the cycle and collects every
+node's sample, until a deadline inside the cycle -> every axis updates -> the link sends every
+node's command. A missing sample holds that axis's last command; ``max_missed_feedback`` in a
+row, a drive fault, a second controller, or a non-finite value on ANY axis trips a fault: every
+axis zero current and disabled in that same cycle, run ended (exit 1; systemd restarts it).
+
+States (ControllerState): Starting -> WaitFeedback -> Running -> Fault | Stopped.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import Counter
+from collections.abc import Callable
+from typing import Any
+
+import can
+
+from sarcd.control import Controller
+from sarcd.daemon.axis import Axis, AxisFaultError
+from sarcd.daemon.settings import (
+    DaemonConfig,
+    ReloadError,
+    axes_of,
+    bus_load_pct,
+    check,
+    reload_changes,
+)
+from sarcd.link.base import Link, LinkError, Sample
+from sarcd.link.native import NativeLink
+from sarcd.loop import Deadlines, Histogram, RateLimitedLog
+from sarcd.record import Recorder
+from sarcd.rt import freeze_heap
+from sarcd.states import ControllerFault, ControllerState
+
+log = logging.getLogger("sarcd")
+
+STARTING, WAIT_FEEDBACK, RUNNING, FAULT, STOPPED = tuple(ControllerState)
+STATE_NAMES = {s: s.name for s in ControllerState}
+
+__all__ = ["FAULT", "RUNNING", "STATE_NAMES", "Daemon", "DaemonConfig", "StartupError",
+           "bus_load_pct", "check"]
+
+
+class StartupError(RuntimeError):
+    pass
+
+
+class Daemon:
+    def __init__(self, bus: can.BusABC, cfg: DaemonConfig, *,
+                 clock: Callable[[], float] = time.monotonic,
+                 sleep: Callable[[float], None] = time.sleep,
+                 on_state: Callable[[int, str], None] | None = None,
+                 on_healthy_cycle: Callable[[], None] | None = None,
+                 reload: Callable[[], DaemonConfig | None] | None = None,
+                 keep_all: bool = False, link: Link | None = None) -> None:
+        self.bus = bus
+        self.cfg = cfg
+        self.clock = clock
+        self.period = 1.0 / cfg.loop.rate_hz
+        self.sched = Deadlines(self.period, clock, sleep)
+        self.warn = RateLimitedLog(cfg.loop.warn_interval_s, clock, log)
+        keep = None if keep_all else int(cfg.keep_seconds * cfg.loop.rate_hz)
+        self.axes = [Axis(a, self.period, cfg.loop.max_missed_feedback, keep, self.warn.warn)
+                     for a in axes_of(cfg)]
+        self.link = link or NativeLink(
+            bus, {a.node: a.cfg.counts_per_rev for a in self.axes}, clock=clock,
+            send_timeout=self.period, status_rate_hz=cfg.loop.status_rate_hz,
+            warn=self.warn.warn)
+        self.state = STARTING
+        self.fault: str | None = None
+        self.fault_node: int | None = None  # the axis that tripped; None: the whole bus
+        self.on_state = on_state
+        self.on_healthy_cycle = on_healthy_cycle
+        self.reload = reload
+        self.reload_requested = False
+        self.reloads: Counter[str] = Counter()
+        self.cycles = 0
+        self.faults: Counter[str] = Counter()
+        self.latency = Histogram()
+        self.k_enable = 0
+        self.stop_requested = False
+        self._waiting_for: list[int] = [a.node for a in self.axes]
+        self._next_status = 0.0
+        self.realtime: dict[str, str] = {}
+        self.cpu_loop_s = 0.0  # the process's CPU time over the loop, start-up excluded
+
+    # -- the first axis, as the single-axis daemon always named it --------------------------
+    @property
+    def ctrl(self) -> Controller:
+        return self.axes[0].ctrl
+
+    @ctrl.setter
+    def ctrl(self, value: Controller) -> None:
+        self.axes[0].ctrl = value
+
+    @property
+    def law_state(self) -> Any:
+        return self.axes[0].law_state
+
+    @property
+    def consecutive_missed(self) -> int:
+        return self.axes[0].consecutive_missed
+
+    @property
+    def recorder(self) -> Recorder:
+        return self.axes[0].recorder
+
+    def axis(self, node: int) -> Axis:
+        return next(a for a in self.axes if a.node == node)
+
+    # -- configuration --------------------------------------------------------------------
+    def apply_reload(self) -> None:
+        """At a cycle boundary: new gains from the reload callback, adaptation state kept."""
+        self.reload_requested = False
+        new = self.reload() if self.reload is not None else None
+        if new is None:
+            self.reloads["rejected"] += 1
+            return
+        try:
+            changed = reload_changes(self.cfg, new)
+        except ReloadError as exc:
+            self.reloads["rejected"] += 1
+            log.error("reload rejected, running on the old configuration: %s", exc)
+            return
+        self.cfg = new
+        for axis, acfg in zip(self.axes, axes_of(new), strict=True):
+            axis.reconfigure(acfg)
+        self.reloads["applied"] += 1
+        log.info("reload applied at cycle %d: %s (adaptation state kept)", self.sched.k,
+                 ", ".join(changed) or "no change")
+
+    # -- state ----------------------------------------------------------------------------
+    def _set_state(self, state: ControllerState) -> None:
+        if state != self.state:
+            self.state = state
+            log.info("state %s%s", state.name, f" ({self.fault})" if self.fault else "")
+            if self.on_state is not None:
+                self.on_state(state, state.name)
+
+    def trip(self, kind: str, detail: str, node: int | None = None) -> None:
+        """Every axis to zero current and disabled, now; the run ends."""
+        if self.state == FAULT:
+            return
+        self.fault, self.fault_node = kind, node
+        self.faults[kind] += 1
+        for axis in self.axes:
+            if axis.node == node:
+                axis.fault = kind
+        where = "" if node is None or len(self.axes) == 1 else f" on node {node}"
+        log.error("fault %s%s: %s; commanding zero current and disabling every drive", kind,
+                  where, detail)
+        self._set_state(FAULT)
+        self.link.disarm()
+
+    def send_status(self, now: float) -> None:
+        if now < self._next_status:
+            return
+        self._next_status = now + 1.0 / self.cfg.loop.status_rate_hz
+        code = ControllerFault[self.fault] if self.fault else ControllerFault.NoFault
+        for axis in self.axes:
+            self.link.heartbeat(axis.node, self.state, code, self.sched.overruns,
+                                axis.ctrl.estimates(axis.law_state))
+
+    # -- the cycle ------------------------------------------------------------------------
+    def cycle(self, now: float) -> None:
+        k = self.sched.k
+        self.link.start_cycle(k)
+        try:
+            samples = self.link.collect(self.sched.due() + self.cfg.loop.feedback_window *
+                                        self.period)
+        except LinkError as exc:
+            self.trip(exc.kind, exc.detail, exc.node)
+            return
+        if self.state == WAIT_FEEDBACK:
+            self._waiting_for = [a.node for a in self.axes if a.node not in samples]
+            if self._waiting_for:
+                return
+            self.k_enable = k
+            self._set_state(RUNNING)
+        if self.state != RUNNING:
+            return
+        self.cycles += 1
+        t = (k - self.k_enable) * self.period
+        commands: list[tuple[Axis, float, Sample | None]] = []
+        for axis in self.axes:
+            sample = samples.get(axis.node)
+            try:
+                current, fresh = axis.update(k, t, sample)
+            except AxisFaultError as exc:
+                self.trip(exc.kind, exc.detail, axis.node)
+                return
+            commands.append((axis, current, sample if fresh else None))
+        for axis, current, _ in commands:
+            self.link.command(axis.node, current, True)
+        sent = self.clock()
+        healthy = True
+        for axis, _, sample in commands:
+            if sample is None:
+                healthy = False
+                continue
+            latency = (sent - sample.t_rx) * 1e6
+            axis.latency.add(latency)
+            self.latency.add(latency)
+        if healthy and self.on_healthy_cycle is not None:
+            self.on_healthy_cycle()
+
+    def warm_up(self) -> None:
+        """Run the per-cycle law code once before the first deadline, results discarded."""
+        for axis in self.axes:
+            axis.warm_up()
+
+    def run(self, duration: float | None = None,
+            should_stop: Callable[[], bool] = lambda: False) -> int:
+        """Run until stopped, ``duration`` seconds of Running, or a fault. Returns the exit code."""
+        self.warm_up()
+        freeze_heap()
+        self.link.arm(self.cfg.loop.startup_timeout_s)
+        self._set_state(WAIT_FEEDBACK)
+        self.sched.start()
+        t_begin = self.clock()
+        cpu_begin = time.process_time()
+        try:
+            while not (self.stop_requested or should_stop()):
+                if self.reload_requested:
+                    self.apply_reload()
+                now = self.sched.wait()
+                self.cycle(now)
+                self.send_status(now)
+                if self.state == FAULT:
+                    break
+                if self.state == WAIT_FEEDBACK and now - t_begin > self.cfg.loop.startup_timeout_s:
+                    nodes = self._waiting_for
+                    raise StartupError(
+                        f"no valid DriveFeedback from node{'s' if len(nodes) > 1 else ''} "
+                        f"{', '.join(map(str, nodes))} in {self.cfg.loop.startup_timeout_s:g} s")
+                if duration is not None and self.state == RUNNING and \
+                        (self.sched.k - self.k_enable) * self.period >= duration:
+                    break
+                if self.sched.finish():
+                    self.warn.warn("overrun", "overrun: %d cycles so far, %d slots skipped",
+                                   self.sched.overruns, self.sched.skipped)
+        finally:
+            self.cpu_loop_s = time.process_time() - cpu_begin
+            self.shutdown()
+        return 1 if self.state == FAULT else 0
+
+    def shutdown(self) -> None:
+        """Zero current and disable, whatever ended the run."""
+        self.link.disarm()
+        if self.state != FAULT:
+            self._set_state(STOPPED)
+        self._next_status = 0.0
+        self.send_status(self.clock())
+
+    def summary(self) -> dict[str, Any]:
+        """The loop-wide figures, each axis's under ``axes`` (keyed by node id); with one axis,
+        its figures also at the top level, as the single-axis daemon always wrote them."""
+        per_axis = {str(a.node): a.summary() for a in self.axes}
+        bad = Counter(self.link.bad_frames)
+        for a in self.axes:
+            bad.update(a.bad_frames)
+        out: dict[str, Any] = {}
+        if len(self.axes) == 1:
+            out.update({k: v for k, v in per_axis[str(self.axes[0].node)].items()
+                        if k not in ("node_id", "controller", "fault", "cycles")})
+        out.update({
+            "cycles": self.cycles, "overruns": self.sched.overruns,
+            "skipped_slots": self.sched.skipped,
+            "missed_feedback": sum(a.missed_feedback for a in self.axes),
+            "latency_us": self.latency.summary(),
+            "period_jitter_us": self.sched.jitter.summary(),
+            "wake_lateness_us": self.sched.lateness.summary(),
+            "faults": dict(self.faults), "bad_frames": dict(bad),
+            "send_errors": self.link.send_errors, "state": STATE_NAMES[self.state],
+            "fault": self.fault, "fault_node": self.fault_node, "rate_hz": self.cfg.loop.rate_hz,
+            "drive_status": self.link.drive_status.get(self.axes[0].node, {})
+            if len(self.axes) == 1 else {str(n): v for n, v in self.link.drive_status.items()},
+            "realtime": self.realtime, "cpu_s": time.process_time(),
+            "cpu_loop_s": self.cpu_loop_s,
+            "reloads": dict(self.reloads), "axes": per_axis,
+        })
+        return out
+

@@ -96,7 +96,8 @@ def check(cfg: DaemonConfig, source: str) -> None:
         n = len(axes_of(cfg))
         raise ConfigError(source, "loop.rate_hz",
                           f"{n} {'axis' if n == 1 else 'axes'} at {cfg.loop.rate_hz:g} Hz "
-                          f"{'needs' if n == 1 else 'need'} up to {load:.0f}% of {cfg.bus.bitrate or 1_000_000} bit/s, "
+                          f"{'needs' if n == 1 else 'need'} up to {load:.0f}% of "
+                          f"{cfg.bus.bitrate or 1_000_000} bit/s, "
                           f"above bus.max_load_pct {cfg.bus.max_load_pct:g}%; lower the rate, "
                           "drive fewer axes or raise the bitrate")
 

@@ -85,14 +85,15 @@ def test_bus_load_counts_every_axis_and_names_the_numbers() -> None:
     one = daemon_config(1000.0)
     two = two_axis_config(1000.0)
     # One Sync (65 bits) per cycle for all; per axis CurrentCommand 95 + DriveFeedback 135 bits
-    # per cycle, and both heartbeats (135 bits, 10 Hz + 100 Hz).
-    assert bus_load_pct(two) - bus_load_pct(one) == pytest.approx((230 * 1000 + 135 * 110) / 1e4)
+    # per cycle, both heartbeats (135 bits, 10 Hz + 100 Hz) and both telemetry frames (135 bits,
+    # 10 Hz each).
+    assert bus_load_pct(two) - bus_load_pct(one) == pytest.approx((230 * 1000 + 135 * 130) / 1e4)
     four = replace(two, axes=tuple(replace(two.axes[0], node_id=n) for n in (1, 2, 3, 4)))
     check(replace(four, loop=replace(four.loop, rate_hz=500.0)), "four.yaml")
     with pytest.raises(ConfigError) as e:
         check(four, "four.yaml")
     assert e.value.key == "loop.rate_hz"
-    assert "4 axes at 1000 Hz need up to 104% of 1000000 bit/s" in str(e.value)
+    assert "4 axes at 1000 Hz need up to 106% of 1000000 bit/s" in str(e.value)
     assert "bus.max_load_pct 80%" in str(e.value)
 
 

@@ -161,7 +161,7 @@ def test_shipped_configs_are_valid_and_flags_override(tmp_path: Path) -> None:
 def test_bus_load_figures() -> None:
     cfg = daemon_config(1000.0)
     # Sync 65 + CurrentCommand 95 + DriveFeedback 135 bits worst case per cycle.
-    assert bus_load_pct(cfg) == pytest.approx((295 * 1000 + 135 * 110) / 1e4)
+    assert bus_load_pct(cfg) == pytest.approx((295 * 1000 + 135 * 130) / 1e4)
     assert bus_load_pct(replace(cfg, bus=replace(cfg.bus, bitrate=500_000))) == \
         pytest.approx(2 * bus_load_pct(cfg))
 

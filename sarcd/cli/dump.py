@@ -20,6 +20,7 @@ import can
 
 from sarcd import config
 from sarcd.bus import BusOpenError, open_bus
+from sarcd.cli import top
 from sarcd.cli.common import EXIT_OK, EXIT_RUNTIME, EXIT_USAGE, Parser, missing_extra, setup_logging
 from sarcd.daemon import DaemonConfig
 from sarcd.inspect.busstats import TrafficStats
@@ -42,7 +43,9 @@ examples:
   sarcdump vcan0 --log session.log --duration 10 --quiet --stats
   sarcdump session.log --filter DriveFeedback --json
   sarcdump session.log --stats --bitrate 1000000
-  sarcdump session.log --plot figures/     (or a sarcd --record CSV)""")
+  sarcdump session.log --plot figures/     (or a sarcd --record CSV)
+  sarcdump vcan0 --top                     (live table; q quits)
+  sarcdump session.log --top --json --replay-speed 0""")
     p.add_argument("source", help="bus channel (live) or log file")
     p.add_argument("--interface", default="socketcan",
                    help="python-can interface for a live channel (default socketcan)")
@@ -62,7 +65,39 @@ examples:
                    "(from a log, or from a sarcd --record CSV as SOURCE)")
     p.add_argument("--config", metavar="FILE", help="sarcd.yaml of the session, for --plot "
                    "(trajectory, rate, encoder, node); default: the shipped defaults")
+    top = p.add_argument_group("live view (--top)")
+    top.add_argument("--top", action="store_true", help="a table of every node on the bus "
+                     "(state, faults, rates, loop health, tracking, estimates), refreshed; "
+                     "full-screen on a terminal, plain text otherwise, JSON lines with --json")
+    top.add_argument("--interval", type=positive, default=0.5, metavar="S",
+                     help="--top: seconds between snapshots (default 0.5)")
+    top.add_argument("--window", type=positive, default=2.0, metavar="S",
+                     help="--top: rates, jitter and bus load over the last S seconds (default 2)")
+    top.add_argument("--vanish", type=positive, default=2.0, metavar="S",
+                     help="--top: a node silent for S seconds is marked vanished (default 2)")
+    top.add_argument("--replay-speed", type=float, default=1.0, metavar="X",
+                     help="--top on a log: replay at X times its own pace; 0 = as fast as it "
+                          "reads (default 1)")
     return p
+
+
+def positive(text: str) -> float:
+    v = float(text)
+    if not v > 0:
+        raise ValueError(text)
+    return v
+
+
+# Suffixes of the log formats read_log knows: a missing SOURCE with one is a file, not a bus.
+LOG_SUFFIXES = {".log", ".candump", ".txt", ".asc", ".blf", ".trc", ".csv", ".mf4", ".db"}
+
+
+def missing_file(source: str) -> bool:
+    """SOURCE names a log (by its suffix) or a path (a separator, not a device), and there is
+    no such file."""
+    p = Path(source)
+    looks = p.suffix.lower() in LOG_SUFFIXES or ("/" in source and not source.startswith("/dev/"))
+    return looks and not p.exists()
 
 
 class Filter:
@@ -87,7 +122,9 @@ class Filter:
             d.node is not None and d.node in self.nodes)
 
 
-def live(args: Any) -> Iterator[can.Message]:
+def live(args: Any, idle: bool = False) -> Iterator[can.Message | None]:
+    """The bus's frames until --duration or a signal; with ``idle``, None when none came in
+    0.2 s (so a live view can refresh on a quiet bus)."""
     bus = open_bus(config.BusConfig(interface=args.interface, channel=args.source))
     stop = []
     signal.signal(signal.SIGINT, lambda *_: stop.append(1))
@@ -100,6 +137,8 @@ def live(args: Any) -> Iterator[can.Message]:
                 if not isinstance(msg.channel, str):
                     msg.channel = args.source
                 yield msg
+            elif idle:
+                yield None
     finally:
         bus.shutdown()
 
@@ -149,10 +188,27 @@ def main(argv: list[str] | None = None) -> int:
     except (OSError, ValueError, ConfigError) as exc:
         log.error("%s", exc)
         return EXIT_USAGE
-    is_file = Path(args.source).exists()
+    if missing_file(args.source):
+        log.error("%s: no such file", args.source)
+        return EXIT_USAGE
+    if args.replay_speed < 0:
+        log.error("--replay-speed %g: must be 0 or more", args.replay_speed)
+        return EXIT_USAGE
+    is_file = Path(args.source).is_file()
     if args.plot and Path(args.source).suffix.lower() == ".csv":
         written = plot(args, [], cfg)
         log.info("wrote %d figures to %s", len(written), args.plot)
+        return EXIT_OK
+    if args.top:
+        try:
+            top.run(read_log(args.source) if is_file else live(args, idle=True), proto, filt,
+                    args, replay=is_file)
+        except (LogFormatError, BusOpenError) as exc:
+            log.error("%s", exc)
+            return EXIT_RUNTIME
+        except (OSError, can.CanError) as exc:
+            log.error("%s: %s", args.source, exc)
+            return EXIT_RUNTIME
         return EXIT_OK
     stats = TrafficStats(args.bitrate)
     logfh = open(args.log, "w") if args.log else None  # noqa: SIM115

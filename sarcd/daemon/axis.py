@@ -14,6 +14,7 @@ from typing import Any
 from sarcd import config, trajectory
 from sarcd.control import Controller
 from sarcd.daemon.settings import AxisConfig
+from sarcd.daemon.telemetry import PeriodFigures
 from sarcd.link.base import Sample
 from sarcd.loop import Histogram
 from sarcd.metrics import summary as record_summary
@@ -49,6 +50,8 @@ class Axis:
         self.fault: str | None = None
         self.latency = Histogram()
         self.recorder = Recorder(maxlen=keep)
+        self.period_figures = PeriodFigures()  # for the telemetry frames
+        self.rho = 0.0  # the law's last rho^ (0 for a law without one)
         # Two counts of slack in the position-step test: quantisation at both ends.
         self._slack = 2 * 2 * math.pi / cfg.counts_per_rev
 
@@ -93,6 +96,8 @@ class Axis:
         self.law_state = out.state
         self.last_current = out.current
         self.recorder.add(row(t, ref, sample.q, sample.qdot, out, est))
+        self.period_figures.add(sample.q - ref.q, out.current)  # the summary's error, q - qd
+        self.rho = out.rho if math.isfinite(out.rho) else 0.0
         return out.current, True
 
     def plausible(self, k: int, sample: Sample) -> bool:

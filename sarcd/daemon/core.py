@@ -29,6 +29,7 @@ from sarcd.daemon.settings import (
     check,
     reload_changes,
 )
+from sarcd.daemon.telemetry import LoopRate, TelemetrySender
 from sarcd.link.base import Link, LinkError, Sample
 from sarcd.link.native import NativeLink
 from sarcd.loop import Deadlines, Histogram, RateLimitedLog
@@ -70,6 +71,8 @@ class Daemon:
             bus, {a.node: a.cfg.counts_per_rev for a in self.axes}, clock=clock,
             send_timeout=self.period, status_rate_hz=cfg.loop.status_rate_hz,
             warn=self.warn.warn)
+        self.telemetry = TelemetrySender(bus, self.period, self.warn.warn)
+        self.loop_rate = LoopRate(cfg.loop.rate_hz)
         self.state = STARTING
         self.fault: str | None = None
         self.fault_node: int | None = None  # the axis that tripped; None: the whole bus
@@ -161,9 +164,12 @@ class Daemon:
             return
         self._next_status = now + 1.0 / self.cfg.loop.status_rate_hz
         code = ControllerFault[self.fault] if self.fault else ControllerFault.NoFault
+        rate = self.loop_rate.take(self.sched.k, self.sched.skipped)
         for axis in self.axes:
-            self.link.heartbeat(axis.node, self.state, code, self.sched.overruns,
-                                axis.ctrl.estimates(axis.law_state))
+            est = axis.ctrl.estimates(axis.law_state)
+            self.link.heartbeat(axis.node, self.state, code, self.sched.overruns, est)
+            self.telemetry.send(axis.node, rate, axis.missed_feedback, axis.period_figures.take(),
+                                est, axis.rho)
 
     # -- the cycle ------------------------------------------------------------------------
     def cycle(self, now: float) -> None:
@@ -275,7 +281,8 @@ class Daemon:
             "period_jitter_us": self.sched.jitter.summary(),
             "wake_lateness_us": self.sched.lateness.summary(),
             "faults": dict(self.faults), "bad_frames": dict(bad),
-            "send_errors": self.link.send_errors, "state": STATE_NAMES[self.state],
+            "send_errors": self.link.send_errors + self.telemetry.send_errors,
+            "state": STATE_NAMES[self.state],
             "fault": self.fault, "fault_node": self.fault_node, "rate_hz": self.cfg.loop.rate_hz,
             "drive_status": self.link.drive_status.get(self.axes[0].node, {})
             if len(self.axes) == 1 else {str(n): v for n, v in self.link.drive_status.items()},

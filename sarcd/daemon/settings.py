@@ -6,6 +6,7 @@ from dataclasses import dataclass, fields
 from typing import Any
 
 from sarcd import config
+from sarcd.daemon.telemetry import telemetry_frames
 from sarcd.inspect.busstats import worst_case_bits
 from sarcd.link.base import FrameSpec
 from sarcd.link.native import native_frames
@@ -77,8 +78,11 @@ def axes_of(cfg: DaemonConfig) -> tuple[AxisConfig, ...]:
 
 
 def link_frames(cfg: DaemonConfig, proto: Protocol | None = None) -> list[FrameSpec]:
-    return native_frames(proto or Protocol(), [a.node_id for a in axes_of(cfg)],
-                         cfg.loop.status_rate_hz)
+    """The link's frames and the daemon's own telemetry frames (sent in every profile)."""
+    proto = proto or Protocol()
+    nodes = [a.node_id for a in axes_of(cfg)]
+    return native_frames(proto, nodes, cfg.loop.status_rate_hz) + \
+        telemetry_frames(proto, nodes, cfg.loop.status_rate_hz)
 
 
 def bus_load_pct(cfg: DaemonConfig, proto: Protocol | None = None) -> float:

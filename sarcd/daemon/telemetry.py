@@ -1,0 +1,108 @@
+"""The controller's telemetry frames (ControllerTelemetry, ControllerEffort): per axis, at the
+status rate, in every drive profile. The daemon sends them itself, beside the link's
+heartbeat, so an observer (sarcdump --top) sees the same figures whatever the drive speaks.
+
+``PeriodFigures`` is pure: it accumulates one axis's law steps between two status frames and
+hands out the period's figures; a period without a law step repeats the previous figures.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+
+import can
+
+from sarcd.link.base import FrameSpec
+from sarcd.protocol import MessageCodec, Protocol
+
+MESSAGES = ("ControllerTelemetry", "ControllerEffort")
+Warn = Callable[..., None]
+
+
+class PeriodFigures:
+    """One axis's tracking error and current over the law steps of one status period."""
+
+    def __init__(self) -> None:
+        self._n = 0
+        self._e2 = 0.0
+        self._i2 = 0.0
+        self._ipeak = 0.0
+        self.last = {"ErrorRms": 0.0, "CurrentRms": 0.0, "CurrentPeak": 0.0}
+
+    def add(self, e: float, current: float) -> None:
+        self._n += 1
+        self._e2 += e * e
+        self._i2 += current * current
+        self._ipeak = max(self._ipeak, abs(current))
+
+    def take(self) -> dict[str, float]:
+        """The period's figures (or the previous period's, if it had no step); starts anew."""
+        if self._n:
+            self.last = {"ErrorRms": math.sqrt(self._e2 / self._n),
+                         "CurrentRms": math.sqrt(self._i2 / self._n),
+                         "CurrentPeak": self._ipeak}
+        self._n, self._e2, self._i2, self._ipeak = 0, 0.0, 0.0, 0.0
+        return self.last
+
+
+class LoopRate:
+    """Cycles run per second over a status period, from the scheduler's slot counts: the
+    nominal rate times the slots run over the slots that passed (skipped ones included)."""
+
+    def __init__(self, rate_hz: float) -> None:
+        self.rate_hz = rate_hz
+        self._k = 0
+        self._skipped = 0
+        self.last = 0.0
+
+    def take(self, k: int, skipped: int) -> float:
+        passed = k - self._k
+        if passed > 0:
+            self.last = self.rate_hz * (passed - (skipped - self._skipped)) / passed
+        self._k, self._skipped = k, skipped
+        return self.last
+
+
+def telemetry_frames(proto: Protocol, nodes: Sequence[int],
+                     status_rate_hz: float) -> list[FrameSpec]:
+    """Both frames of every axis at the status rate, for the bus-load check. Sent, not
+    received: they stay out of the receive filters."""
+    return [FrameSpec(proto[name].frame_id(n), proto[name].length, rate_hz=status_rate_hz,
+                      rx=False) for n in nodes for name in MESSAGES]
+
+
+def _clipped(codec: MessageCodec, values: Mapping[str, float]) -> dict[str, float]:
+    """Each value within its signal's DBC range (a non-finite one as 0)."""
+    out = {}
+    for s in codec.signals:
+        v = values.get(s.name, 0.0)
+        v = v if math.isfinite(v) else 0.0
+        lo = s.minimum if s.minimum is not None else v
+        hi = s.maximum if s.maximum is not None else v
+        out[s.name] = min(max(v, lo), hi)
+    return out
+
+
+class TelemetrySender:
+    """Encodes and sends both frames of one axis; a failed send is counted and survived."""
+
+    def __init__(self, bus: can.BusABC, send_timeout: float, warn: Warn,
+                 proto: Protocol | None = None) -> None:
+        self.bus, self.send_timeout, self.warn = bus, send_timeout, warn
+        proto = proto or Protocol()
+        self._codec = {name: proto[name] for name in MESSAGES}
+        self.send_errors = 0
+
+    def send(self, node: int, rate_hz: float, missed: int, figures: Mapping[str, float],
+             estimates: Mapping[str, float], rho: float) -> None:
+        values = {"CycleRate": rate_hz, "MissedFeedback": missed, **figures,
+                  "BkHat": estimates.get("B_plus_kvis", 0.0), "RhoHat": rho}
+        for name, codec in self._codec.items():
+            data = codec.encode(_clipped(codec, values))
+            try:
+                self.bus.send(can.Message(arbitration_id=codec.frame_id(node), data=data,
+                                          is_extended_id=False), timeout=self.send_timeout)
+            except can.CanError as exc:
+                self.send_errors += 1
+                self.warn("send", "send %s failed: %s", name, exc)

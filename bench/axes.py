@@ -26,6 +26,7 @@ import yaml
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
+from bench.progress import Progress  # noqa: E402
 from bench.sleep_baseline import measure  # noqa: E402
 from sarcd import rig, rt, sim, trajectory  # noqa: E402
 from sarcd.daemon import DaemonConfig, bus_load_pct  # noqa: E402
@@ -108,7 +109,9 @@ def main() -> int:
         rt.apply(rt.RealtimeConfig(sched_fifo_priority=args.rt_priority))
     result: dict = {"bus": bus.interface, "duration_s": args.duration,
                     "rt_priority": args.rt_priority, "floor": {}, "cases": {}}
-    for case in args.cases:
+    progress = Progress("bench/axes.py")
+    for done, case in enumerate(args.cases):
+        progress.update(done / len(args.cases), f"{case} next")
         n_axes, rate = int(case.split("x")[0]), float(case.split("x")[1])
         key = f"{rate:g}"
         if key not in result["floor"]:
@@ -132,6 +135,7 @@ def main() -> int:
         else:
             print(f"{n_axes} axes at {rate:g} Hz: refused ({row['refused']})")
         result["cases"][case] = row
+    progress.close()
     Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
     return 0
 

@@ -19,6 +19,8 @@ import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
+from bench.progress import Progress  # noqa: E402
 
 
 def run(cmd: list[str], timeout: float) -> str:
@@ -46,7 +48,9 @@ def main() -> None:
     print(f"bare 1 kHz sleep loop ({b['sched']}): lateness p50 {b['p50_us']:.0f} p99 "
           f"{b['p99_us']:.0f} max {b['max_us']:.0f} us, {b['over_1000us']} wake-ups > 1 ms "
           f"in {b['cycles']}")
-    for rate in args.rates:
+    progress = Progress("bench/link.py")
+    for n, rate in enumerate(args.rates):
+        progress.update(n / len(args.rates), f"{rate:g} Hz next")
         res = json.loads(run([sys.executable, "-m", "sarcd.cli.rig", "--json", "--no-plot",
                               "--rate", str(rate), "--duration", str(args.duration),
                               "--out", str(HERE / "results" / f"link-{rate:g}"), *rt],
@@ -75,6 +79,7 @@ def main() -> None:
               f"{jit['p99']:.0f}/{jit['max']:.0f} us, CPU sarcd {row['cpu_pct_sarcd']:.0f} % "
               f"emulator {row['cpu_pct_emulator']:.0f} %, rms [T/2,T] "
               f"{row['rms_error_half']:.3g} (x{row['rms_error_half_ratio_to_sim']:.2f} sim)")
+    progress.close()
     held = [float(r) for r, v in out["rates"].items() if v["overrun_pct"] <= 0.1]
     out["highest_rate_within_0.1pct_overruns"] = max(held) if held else None
     print(f"highest rate with <= 0.1 % overruns: {out['highest_rate_within_0.1pct_overruns']}")

@@ -11,22 +11,30 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from bench.progress import Progress
+
 
 def measure(seconds: float, period: float = 0.001) -> dict:
     n = int(seconds / period)
     late = np.zeros(n)
+    progress = Progress(f"bare loop at {1 / period:g} Hz")
     t0 = time.monotonic()
     for k in range(n):
+        if progress.enabled and k % 1000 == 999:  # never in a pipe: the loop stays bare
+            progress.update(k / n, f"{int((late[:k] > period * 1e6).sum())} wake-ups late")
         due = t0 + k * period
         now = time.monotonic()
         if now < due:
             time.sleep(due - now)
         late[k] = (time.monotonic() - due) * 1e6
+    progress.close()
     over_1ms = int((late > 1000).sum())
     over_period = int((late > period * 1e6).sum())  # what sarcd at this period calls overruns
     return {"cycles": n, "period_us": period * 1e6, "p50_us": float(np.percentile(late, 50)),

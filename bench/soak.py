@@ -31,6 +31,7 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 sys.path.insert(0, str(ROOT))
 
+from bench.progress import Progress  # noqa: E402
 from sarcd import sim, trajectory  # noqa: E402
 from sarcd.metrics import current_rms_diff  # noqa: E402
 
@@ -91,7 +92,10 @@ def soak_report(cols: dict[str, np.ndarray], period: float) -> dict:
 
 def offline(args: argparse.Namespace) -> dict:
     out = {}
-    for name, scn in scenarios(args.duration).items():
+    progress = Progress("bench/soak.py offline")
+    runs = scenarios(args.duration)
+    for n, (name, scn) in enumerate(runs.items()):
+        progress.update(n / len(runs), f"{name} running")
         t0 = time.perf_counter()
         res = sim.run(scn)
         rep = soak_report(res["columns"], res["period"])
@@ -106,6 +110,7 @@ def offline(args: argparse.Namespace) -> dict:
               f"{rep['current_rms_diff_per_minute'][-1]:.3g}; "
               f"{'PASS' if rep['pass'] else 'FAIL'}", flush=True)
         del res
+    progress.close()
     return out
 
 
@@ -131,9 +136,14 @@ def realtime(args: argparse.Namespace) -> dict:
     samples: dict[str, list[tuple[float, int]]] = {"sarcd": [], "drive-emulator": []}
     done = threading.Event()
 
+    progress = Progress("bench/soak.py realtime")
+
     def sample() -> None:
         t0 = time.monotonic()
         while not done.wait(1.0):
+            rss = samples["sarcd"][-1][1] / 1024 if samples["sarcd"] else float("nan")
+            progress.update(min(1.0, (time.monotonic() - t0) / args.duration),
+                            f"sarcd RSS {rss:.1f} MB")
             for name in samples:
                 pattern = "sarcd.cli.daemon" if name == "sarcd" else "drive_emulator.cli"
                 pids = subprocess.run(["pgrep", "-f", pattern], capture_output=True,
@@ -148,6 +158,7 @@ def realtime(args: argparse.Namespace) -> dict:
     stdout, _ = proc.communicate(timeout=args.duration + 300)
     done.set()
     th.join(timeout=5)
+    progress.close()
     result = json.loads(stdout)
     s = result["summary"]
     rss = {}

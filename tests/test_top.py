@@ -26,6 +26,7 @@ from sarcd.inspect.topview import format_table
 from sarcd.protocol import Protocol
 from tests.harness import daemon, daemon_config, drives, new_channel
 from tests.test_axes import two_axis_config
+from tests.test_link_twoproc import BUSES, scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 PROTO = Protocol()
@@ -242,3 +243,19 @@ def test_bus_load_counts_the_telemetry_frames() -> None:
     # Three 8-byte frames (135 bits worst case) follow the status rate: ControllerStatus and
     # both telemetry frames.
     assert bus_load_pct(faster) - bus_load_pct(cfg) == pytest.approx(3 * 135 * 10 / 1e4)
+
+
+@pytest.mark.parametrize("bus", BUSES)
+def test_top_on_a_live_bus_reports_the_rate_the_loop_ran_at(bus: str, tmp_path: Path) -> None:
+    r = scenario("top_json", bus, tmp_path)
+    assert r["sarcd_rc"] == 0 and r["top_rc"] == 0, r["top_stderr"]
+    s = r["summary"]
+    last = r["snapshots"][-1]
+    # The loop's rate as it ran: its slots run over the slots that passed (an overrun skips).
+    ran = s["rate_hz"] * s["cycles"] / (s["cycles"] + s["skipped_slots"])
+    assert last["bus"]["messages"]["Sync"]["rate_hz"] == pytest.approx(ran, rel=0.05)
+    node = last["nodes"]["1"]
+    assert node["controller"]["state"] == "Stopped"
+    assert node["controller"]["overruns"] == s["overruns"]
+    assert node["loop"]["missed_feedback"] == s["missed_feedback"]
+    assert node["messages"]["CurrentCommand"]["count"] >= s["cycles"]

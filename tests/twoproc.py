@@ -190,6 +190,26 @@ def notify(bus: rig.Bus, out: Path, rate: float, emu: list[str]) -> dict:
             "summary": json.loads((out / "summary.json").read_text())}
 
 
+def top_json(bus: rig.Bus, out: Path, rate: float, emu: list[str]) -> dict:
+    """sarcdump --top --json on the bus while the pair runs, its window over the whole run."""
+    snaps = out / "top.jsonl"
+    with open(snaps, "w") as fh:
+        top = subprocess.Popen([*rig.tool("sarcdump"), bus.channel, "--interface", bus.interface,
+                                "--top", "--json", "--window", "600", "--interval", "0.5"],
+                               stdout=fh, stderr=subprocess.PIPE, text=True)
+        try:  # its first (empty) snapshot: it is listening
+            wait_for(lambda: snaps.stat().st_size > 0, rig.START_TIMEOUT_S, "sarcdump --top")
+            result = rig.run_pair(bus, out / "run", 3.0, ["--rate", str(rate), *SARCD_EXTRA],
+                                  emu)
+            time.sleep(0.5)
+        finally:
+            top.send_signal(signal.SIGTERM)
+            _, err = top.communicate(timeout=30)
+    return {"summary": result["summary"], "sarcd_rc": result["sarcd_rc"],
+            "top_rc": top.returncode, "top_stderr": err[-2000:],
+            "snapshots": [json.loads(ln) for ln in snaps.read_text().splitlines()]}
+
+
 # Axes on one bus, node n: its own reference and motor (node 1 the paper's).
 AXES = {1: ({"kind": "cosine", "amplitude": 0.2, "omega": 5.0, "offset": -0.2}, {}),
         2: ({"kind": "sine", "amplitude": 0.3, "omega": 2.0}, {"J": 1.2, "B": 6.0}),
@@ -242,7 +262,7 @@ def read_config(args: list[str]) -> dict:
 SCENARIOS = {"converge": converge, "two_axes": two_axes, "four_axes": four_axes,
              "watchdog_on_sigkill": watchdog_on_sigkill,
              "silent_drive": silent_drive, "bad_frames": bad_frames,
-             "candump_capture": candump_capture, "notify": notify}
+             "candump_capture": candump_capture, "notify": notify, "top_json": top_json}
 
 
 def main() -> int:

@@ -27,6 +27,8 @@ def _fault(v: str | None) -> str:
 def _mark(n: dict[str, Any]) -> str:
     if n["vanished"]:
         return "VANISHED"
+    if len(n["stale"]) > 2:  # a stopped controller: the JSON lists them
+        return f"stale: {len(n['stale'])} messages"
     return "stale: " + ",".join(n["stale"]) if n["stale"] else ""
 
 

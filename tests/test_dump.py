@@ -228,7 +228,7 @@ def test_plot_from_a_session_log_and_from_a_record(session, tmp_path: Path) -> N
                                  cfg.counts_per_rev, 1 / 500, cfg.trajectory)
     rebuilt = record_summary(cols, 1 / 500)
     assert rebuilt["rms_error_last_1s"] == pytest.approx(summary["rms_error_last_1s"], rel=0.05)
-    assert run(str(tmp_path / "none.log"), "--quiet").returncode == 1  # neither file nor bus
+    assert run(str(tmp_path / "none.log"), "--quiet").returncode == 2  # a log name: no such file
 
 
 def test_dump_help_and_version() -> None:

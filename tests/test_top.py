@@ -18,7 +18,7 @@ from drive_emulator.config import EmulatorConfig
 from sarcd.cli import dump
 from sarcd.cli.top import Replay
 from sarcd.daemon import bus_load_pct
-from sarcd.daemon.telemetry import LoopRate, PeriodFigures, _clipped
+from sarcd.daemon.telemetry import LoopRate, PeriodFigures, clipped
 from sarcd.inspect.candump import format_line, read_log
 from sarcd.inspect.decode import decode
 from sarcd.inspect.top import TopModel
@@ -234,10 +234,10 @@ def test_telemetry_scales_fit_real_figures() -> None:
         back = tel.decode(tel.encode({"CycleRate": 999.8, "MissedFeedback": 67, "ErrorRms": e}))
         assert back["ErrorRms"] == pytest.approx(e, abs=1e-7) and back["CycleRate"] == \
             pytest.approx(999.8)
-    big = _clipped(eff, {"CurrentRms": 3.2, "CurrentPeak": 24.6, "BkHat": 1e6,
+    big = clipped(eff, {"CurrentRms": 3.2, "CurrentPeak": 24.6, "BkHat": 1e6,
                          "RhoHat": math.nan})
     assert big == {"CurrentRms": 3.2, "CurrentPeak": 24.6, "BkHat": 327.67, "RhoHat": 0.0}
-    assert _clipped(tel, {"MissedFeedback": 10**6})["MissedFeedback"] == 65535  # saturates
+    assert clipped(tel, {"MissedFeedback": 10**6})["MissedFeedback"] == 65535  # saturates
 
 
 def test_bus_load_counts_the_telemetry_frames() -> None:
@@ -256,7 +256,8 @@ def test_top_on_a_live_bus_reports_the_rate_the_loop_ran_at(bus: str, tmp_path: 
     last = r["snapshots"][-1]
     # The loop's rate as it ran: its slots run over the slots that passed (an overrun skips).
     ran = s["rate_hz"] * s["cycles"] / (s["cycles"] + s["skipped_slots"])
-    assert last["bus"]["messages"]["Sync"]["rate_hz"] == pytest.approx(ran, rel=0.05)
+    sync = last["bus"]["messages"]["Sync"]
+    assert sync["rate_hz"] == pytest.approx(ran, rel=0.05), (sync, s["cycles"], s["skipped_slots"])
     node = last["nodes"]["1"]
     assert (node["controller"]["state"], node["controller"]["fault"]) == \
         (s["state"], s["fault"] or "None")

@@ -4,6 +4,7 @@ as it reads); its snapshots are taken at the log's times, so they do not depend 
 
 from __future__ import annotations
 
+import curses
 import sys
 import time
 from collections.abc import Callable, Iterable
@@ -20,7 +21,12 @@ from sarcd.protocol import Protocol
 def renderer(json_lines: bool) -> Renderer:
     if json_lines:
         return JsonLines(sys.stdout)
-    return Curses() if sys.stdout.isatty() else PlainText(sys.stdout)
+    if sys.stdout.isatty():
+        try:
+            return Curses()
+        except curses.error:  # a terminal curses cannot drive (TERM unset, dumb)
+            pass
+    return PlainText(sys.stdout)
 
 
 class Replay:

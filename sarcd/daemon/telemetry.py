@@ -72,7 +72,7 @@ def telemetry_frames(proto: Protocol, nodes: Sequence[int],
                       rx=False) for n in nodes for name in MESSAGES]
 
 
-def _clipped(codec: MessageCodec, values: Mapping[str, float]) -> dict[str, float]:
+def clipped(codec: MessageCodec, values: Mapping[str, float]) -> dict[str, float]:
     """Each value within its signal's DBC range (a non-finite one as 0)."""
     out = {}
     for s in codec.signals:
@@ -93,13 +93,15 @@ class TelemetrySender:
         proto = proto or Protocol()
         self._codec = {name: proto[name] for name in MESSAGES}
         self.send_errors = 0
+        for codec in self._codec.values():  # the first call pays for lazy set-up: not in a cycle
+            codec.encode(clipped(codec, {}))
 
     def send(self, node: int, rate_hz: float, missed: int, figures: Mapping[str, float],
              estimates: Mapping[str, float], rho: float) -> None:
         values = {"CycleRate": rate_hz, "MissedFeedback": missed, **figures,
                   "BkHat": estimates.get("B_plus_kvis", 0.0), "RhoHat": rho}
         for name, codec in self._codec.items():
-            data = codec.encode(_clipped(codec, values))
+            data = codec.encode(clipped(codec, values))
             try:
                 self.bus.send(can.Message(arbitration_id=codec.frame_id(node), data=data,
                                           is_extended_id=False), timeout=self.send_timeout)

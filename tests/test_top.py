@@ -206,6 +206,9 @@ def test_missing_log_file_is_a_usage_error(tmp_path: Path) -> None:
         p = subprocess.run([sys.executable, "-m", "sarcd.cli.dump", source, "--top"],
                            capture_output=True, text=True, timeout=60, cwd=tmp_path)
         assert p.returncode == 2 and f"{source}: no such file" in p.stderr, p.stderr
+    p = subprocess.run([sys.executable, "-m", "sarcd.cli.dump", "nosuch0", "--top", "--stats"],
+                       capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert p.returncode == 2 and "does not combine with --stats" in p.stderr
     # A channel name is still a bus (none here): a runtime error naming the bus.
     p = subprocess.run([sys.executable, "-m", "sarcd.cli.dump", "nosuch0"], capture_output=True,
                        text=True, timeout=60, cwd=tmp_path)

@@ -191,6 +191,9 @@ def main(argv: list[str] | None = None) -> int:
     if missing_file(args.source):
         log.error("%s: no such file", args.source)
         return EXIT_USAGE
+    if args.top and (args.stats or args.plot or args.log):
+        log.error("--top shows a live table: it does not combine with --stats, --plot or --log")
+        return EXIT_USAGE
     if args.replay_speed < 0:
         log.error("--replay-speed %g: must be 0 or more", args.replay_speed)
         return EXIT_USAGE

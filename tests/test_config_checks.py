@@ -39,7 +39,7 @@ def test_bus_load_counts_every_frame_at_its_worst_case_length() -> None:
     # Sync 65 + CurrentCommand 95 + DriveFeedback 135 bits a cycle; ControllerStatus 135 bits
     # at 10 Hz and DriveStatus 135 bits at the drive's 100 Hz at most.
     assert bus_load_pct(at_rate(cfg, 1000.0)) == pytest.approx(
-        100 * (295 * 1000 + 135 * 10 + 135 * 100) / 1e6)
+        100 * (295 * 1000 + 135 * 10 + 135 * 100) / 1e6, rel=1e-12)  # of 1 Mbit/s
     fast_status = replace(cfg, loop=replace(cfg.loop, status_rate_hz=100.0))
     assert bus_load_pct(fast_status) - bus_load_pct(cfg) == pytest.approx(100 * 135 * 90 / 1e6)
 

@@ -14,7 +14,7 @@ import pytest
 from hypothesis import given, settings
 
 from sarcd import config
-from sarcd.control import Reference, SarcController, SarcParams
+from sarcd.control import PDController, PDParams, Reference, SarcController, SarcParams
 from sarcd.daemon import DaemonConfig
 
 
@@ -69,3 +69,15 @@ def test_a_large_step_after_an_overrun_stays_finite_and_bounded(law: str, steps:
             assert est["B_plus_kvis"] <= g.Bk_max
             assert all(0.0 <= est[f"psi{i}"] <= g.psi_max for i in range(1, 5))
         state = out.state
+
+
+def test_pd_step_exactly() -> None:
+    c = PDController(PDParams())  # kp 10 A/rad, kd 2.5 A s/rad, limit 40 A
+    out = c.step(None, 0.0, 0.1, 0.5, Reference(0.02, 0.1, 0.0))
+    assert out.current == pytest.approx(-10.0 * 0.08 - 2.5 * 0.4, rel=1e-12)
+    assert out.e == pytest.approx(0.08, rel=1e-12) and out.r == pytest.approx(0.4, rel=1e-12)
+    assert out.state is None and math.isnan(out.rho)
+    assert out.saturated is False and out.stuck is False
+    for q, limit in ((10.0, -40.0), (-10.0, 40.0)):  # -kp e = -/+100 A: clamped
+        out = c.step(None, 0.0, q, 0.0, Reference(0.0, 0.0, 0.0))
+        assert out.current == limit and out.saturated is True and out.stuck is False

@@ -302,7 +302,9 @@ def test_the_log_says_what_happened(caplog: pytest.LogCaptureFixture) -> None:
     cfg = sim_config(RATE)
     new = replace(cfg, sarc=replace(cfg.sarc, K_D=3.0))
     moved = replace(cfg, bus=replace(cfg.bus, node_id=3))
-    answers = iter([new, moved, None, new])  # None: the file could not be read
+    # None: the file was invalid (rejected before it reaches the daemon, counted here); a
+    # rejection after it must add to the count, not set it.
+    answers = iter([new, None, moved, new])
     stalled: list[float] = []
 
     def during(d: Daemon, end: DaemonEnd, time: SimTime) -> None:
@@ -325,3 +327,14 @@ def test_the_log_says_what_happened(caplog: pytest.LogCaptureFixture) -> None:
     assert r.rc == 1 and r.summary["reloads"] == {"applied": 2, "rejected": 2}
     assert [(rec.levelname, rec.getMessage()) for rec in caplog.records
             if rec.name == "sarcd"] == GOLDEN_LOG
+
+
+def test_a_reload_without_a_source_is_rejected_and_the_run_goes_on() -> None:
+    def hup(d: Daemon, end: DaemonEnd, time: SimTime) -> None:
+        for t in (0.5, 0.7):
+            time.at(t, lambda: setattr(d, "reload_requested", True))
+
+    r = run(sim_config(RATE), during=hup, reload=None)
+    plain = run(sim_config(RATE))
+    assert r.rc == 0 and r.summary["reloads"] == {"rejected": 2}
+    assert [(f.name, f.values) for f in r.frames] == [(f.name, f.values) for f in plain.frames]

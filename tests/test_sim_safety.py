@@ -279,11 +279,12 @@ GOLDEN_LOG = [
     ("WARNING", "no feedback for cycle 25, holding -21.644 A"),
     ("WARNING", "implausible feedback in cycle 41 (position 99842, velocity -0.824), "
                 "holding -24.898 A"),
-    ("INFO", "reload applied at cycle 76: sarc (adaptation state kept)"),
+    ("INFO", "reload applied at cycle 76: sarc, pd (adaptation state kept)"),
     ("ERROR", "reload rejected, running on the old configuration: bus changed; that needs a "
               "restart"),
     ("INFO", "reload applied at cycle 226: no change (adaptation state kept)"),
     ("WARNING", "ignored frame 0x555: unknown_id: 0x555 is not in sarcd.dbc"),
+    ("WARNING", "ignored frame 0x121: wrong_length: DriveFeedback has 1 bytes, DBC says 8"),
     ("WARNING", "no feedback for cycle 35, holding 0.547 A (12 more since last report)"),
     ("WARNING", "overrun: 1 cycles so far, 7 slots skipped"),
     ("WARNING", "implausible feedback in cycle 129 (position 99553, velocity -0.997), "
@@ -300,7 +301,7 @@ def test_the_log_says_what_happened(caplog: pytest.LogCaptureFixture) -> None:
     the reason, rate-limited warnings with the count held back, the overrun, the fault. On
     simulated time every figure in it is exact."""
     cfg = sim_config(RATE)
-    new = replace(cfg, sarc=replace(cfg.sarc, K_D=3.0))
+    new = replace(cfg, sarc=replace(cfg.sarc, K_D=3.0), pd=replace(cfg.pd, kd=3.0))
     moved = replace(cfg, bus=replace(cfg.bus, node_id=3))
     # None: the file was invalid (rejected before it reaches the daemon, counted here); a
     # rejection after it must add to the count, not set it.
@@ -311,8 +312,10 @@ def test_the_log_says_what_happened(caplog: pytest.LogCaptureFixture) -> None:
         d.reload = lambda: next(answers)
         for t in (0.3, 0.5, 0.7, 0.9):
             time.at(t, lambda: setattr(d, "reload_requested", True))
-        time.at(1.1, lambda: end.inject(can.Message(arbitration_id=0x555, data=b"\x01",
-                                                    is_extended_id=False)))
+        for fid in (0x555, 0x121):  # two kinds of bad frame: each has its own rate limit
+            time.at(1.1, lambda fid=fid: end.inject(can.Message(arbitration_id=fid,
+                                                                data=b"\x01",
+                                                                is_extended_id=False)))
 
     def stall(t: float) -> float:
         if t >= 1.3 and not stalled:

@@ -97,12 +97,27 @@ class DaemonEnd(can.BusABC):
         return self.recv(timeout), False
 
 
+class GoneAfter(DaemonEnd):
+    """The daemon's end of a bus whose interface vanishes at ``t_gone``: receive fails."""
+
+    def __init__(self, time: SimTime, log: _Log, t_gone: float) -> None:
+        super().__init__(time, log)
+        self.t_gone = t_gone
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        if self.time.t >= self.t_gone:
+            raise can.CanOperationError("Network is down", error_code=100)
+        return super().recv(timeout)
+
+
 class DriveEnd(can.BusABC):
-    def __init__(self, daemon_end: DaemonEnd) -> None:
-        self.peer = daemon_end
+    def __init__(self, daemon_end: DaemonEnd, mute_until: float = 0.0) -> None:
+        self.peer, self.mute_until = daemon_end, mute_until
         super().__init__(channel="sim")
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if self.peer.time.t < self.mute_until:  # a drive still booting: it hears, says nothing
+            return
         self.peer.log.add(msg)
         self.peer.inbox.append(msg)
 
@@ -128,13 +143,13 @@ def run(cfg: DaemonConfig | None = None, faults: FaultConfig | None = None,
         duration: float = 2.0, stall: Callable[[float], float] | None = None,
         before: Callable[[DaemonEnd, DriveNode, SimTime], None] | None = None,
         during: Callable[[Daemon, DaemonEnd, SimTime], None] | None = None,
-        **daemon_kw) -> Run:
+        mute_until: float = 0.0, gone_at: float | None = None, **daemon_kw) -> Run:
     """One run of sarcd against the emulated drive on simulated time."""
     time = SimTime()
     log = _Log(time)
-    end = DaemonEnd(time, log)
-    node = DriveNode(DriveEnd(end), replace(EmulatorConfig(), faults=faults or FaultConfig()),
-                     clock=time)
+    end = DaemonEnd(time, log) if gone_at is None else GoneAfter(time, log, gone_at)
+    node = DriveNode(DriveEnd(end, mute_until),
+                     replace(EmulatorConfig(), faults=faults or FaultConfig()), clock=time)
     end.drive = time.drive = node
     if stall is not None:
         time.stall = stall

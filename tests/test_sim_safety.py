@@ -50,17 +50,27 @@ def assert_safe_fault(r, kind: str) -> None:
                                        "EncoderError": 6, "BadFeedback": 7}[kind]
 
 
-@pytest.mark.parametrize("faults,kind,t_fault", [
-    (FaultConfig(fault_at_s=0.8, fault_kind="OverCurrent"), "DriveFault", 0.8),
-    (FaultConfig(fault_at_s=0.8, fault_kind="EncoderError"), "EncoderError", 0.8),
-    (FaultConfig(spike_fraction=1.0), "BadFeedback", 0.0),
-    (FaultConfig(silent_at_s=0.8, silent_for_s=1.0), "FeedbackLost", 0.8),
-    (FaultConfig(delay_ms=6.0), "FeedbackLost", 0.0),  # every answer a cycle late: stale
+FAULT_LINE = "fault {}: {}; commanding zero current and disabling the drive"
+
+
+@pytest.mark.parametrize("faults,kind,t_fault,detail", [
+    (FaultConfig(fault_at_s=0.8, fault_kind="OverCurrent"), "DriveFault", 0.8,
+     "feedback carries the drive's fault bit"),
+    (FaultConfig(fault_at_s=0.8, fault_kind="EncoderError"), "EncoderError", 0.8,
+     "drive reports an encoder error"),
+    (FaultConfig(spike_fraction=1.0), "BadFeedback", 0.0, "5 implausible feedbacks in a row"),
+    (FaultConfig(silent_at_s=0.8, silent_for_s=1.0), "FeedbackLost", 0.8,
+     "5 cycles without feedback"),
+    (FaultConfig(delay_ms=6.0), "FeedbackLost", 0.0,  # every answer a cycle late: stale
+     "5 cycles without feedback"),
 ])
 def test_every_fault_ends_in_zero_current_enable_0(faults: FaultConfig, kind: str,
-                                                    t_fault: float) -> None:
-    r = run(sim_config(RATE), faults, duration=2.0)
+                                                    t_fault: float, detail: str,
+                                                    caplog: pytest.LogCaptureFixture) -> None:
+    with caplog.at_level(logging.ERROR, logger="sarcd"):
+        r = run(sim_config(RATE), faults, duration=2.0)
     assert_safe_fault(r, kind)
+    assert [m.getMessage() for m in caplog.records] == [FAULT_LINE.format(kind, detail)]
     n = r.summary["cycles"]
     assert t_fault * RATE <= n <= t_fault * RATE + 6  # 5 misses, or the next feedback
     if kind == "FeedbackLost":
@@ -69,6 +79,51 @@ def test_every_fault_ends_in_zero_current_enable_0(faults: FaultConfig, kind: st
         assert r.summary["bad_frames"]["stale_counter"] == 4  # the 5th is still in flight
     if kind == "BadFeedback":
         assert r.summary["bad_frames"]["implausible"] == 5
+
+
+@pytest.mark.parametrize("code,kind", [(3, "EncoderError"), (2, "DriveFault"),
+                                       (1, "DriveFault")])
+def test_a_fault_in_the_drive_heartbeat_alone_trips(code: int, kind: str,
+                                                    caplog: pytest.LogCaptureFixture) -> None:
+    status = {"State": 2, "FaultCode": code, "MeasuredCurrent": 0.0, "TimeSinceCommand": 0.0,
+              "Heartbeat": 7}
+
+    def heartbeat(d: Daemon, end: DaemonEnd, time: SimTime) -> None:
+        time.at(1.0, lambda: end.inject(frame("DriveStatus", **status)))
+
+    with caplog.at_level(logging.ERROR, logger="sarcd"):
+        r = run(sim_config(RATE), during=heartbeat)
+    assert_safe_fault(r, kind)
+    assert [m.getMessage() for m in caplog.records] == \
+        [FAULT_LINE.format(kind, f"drive reports fault code {code}")]
+    assert r.summary["drive_status"] == status  # the last DriveStatus sarcd read
+
+
+def test_a_fault_heartbeat_before_running_is_only_recorded() -> None:
+    status = {"State": 2, "FaultCode": 1, "MeasuredCurrent": 0.0, "TimeSinceCommand": 0.0,
+              "Heartbeat": 7}
+    r = run(sim_config(RATE), before=lambda end, node, time: end.inject(
+        frame("DriveStatus", **status)), duration=0.5)
+    assert r.rc == 0 and r.summary["faults"] == {}  # the start-up Enable 0 clears the drive
+
+
+def test_the_interface_vanishing_is_a_bus_fault(caplog: pytest.LogCaptureFixture) -> None:
+    with caplog.at_level(logging.ERROR, logger="sarcd"):
+        r = run(sim_config(RATE), gone_at=1.0)
+    assert_safe_fault(r, "BusError")
+    assert [m.getMessage() for m in caplog.records] == \
+        [FAULT_LINE.format("BusError", "receive failed: Network is down [Error Code 100]")]
+
+
+def test_control_time_starts_at_the_first_feedback() -> None:
+    """A drive that answers only from 0.1 s on: the law starts from t = 0 then, so its
+    commands are those of a run whose drive answered at once, and --duration counts from
+    there too."""
+    plain, late = run(sim_config(RATE)), run(sim_config(RATE), mute_until=0.1)
+    assert late.rc == plain.rc == 0
+    assert late.summary["cycles"] == plain.summary["cycles"]
+    on = [[c["Current"] for c in commands(r.frames) if c["Enable"] == 1] for r in (plain, late)]
+    assert on[0] == on[1] and len(on[0]) == plain.summary["cycles"]
 
 
 def test_feedback_lost_after_exactly_max_missed_with_the_command_held() -> None:
@@ -269,8 +324,12 @@ def test_tracking_over_the_bus_matches_the_simulator() -> None:
     assert r.rc == 0
     ratio = r.summary["rms_error_last_1s"] / ref["rms_error_last_1s"]
     assert 0.8 <= ratio <= 1.1
-    assert r.summary["final_estimates"]["J"] == pytest.approx(ref["final_estimates"]["J"],
-                                                              abs=0.01)
+    # Measured against sarc-sim: J^ 0.15 %, (B+k)^ 0.1 %, tau_st^ 1.7 %, Psi^ up to 8 %.
+    got, want = r.summary["final_estimates"], ref["final_estimates"]
+    assert got["J"] == pytest.approx(want["J"], abs=0.01)
+    assert got["B_plus_kvis"] == pytest.approx(want["B_plus_kvis"], rel=0.01)
+    assert got["tau_st"] == pytest.approx(want["tau_st"], rel=0.05)
+    assert got["Psi"] == pytest.approx(want["Psi"], rel=0.15)
 
 
 GOLDEN_LOG = [
@@ -283,7 +342,7 @@ GOLDEN_LOG = [
     ("ERROR", "reload rejected, running on the old configuration: bus changed; that needs a "
               "restart"),
     ("INFO", "reload applied at cycle 226: no change (adaptation state kept)"),
-    ("WARNING", "ignored frame 0x555: unknown_id: 0x555 is not in sarcd.dbc"),
+    ("WARNING", "ignored frame 0x5AB: unknown_id: 0x5AB is not in sarcd.dbc"),
     ("WARNING", "ignored frame 0x121: wrong_length: DriveFeedback has 1 bytes, DBC says 8"),
     ("WARNING", "no feedback for cycle 35, holding 0.547 A (12 more since last report)"),
     ("WARNING", "overrun: 1 cycles so far, 7 slots skipped"),
@@ -312,7 +371,7 @@ def test_the_log_says_what_happened(caplog: pytest.LogCaptureFixture) -> None:
         d.reload = lambda: next(answers)
         for t in (0.3, 0.5, 0.7, 0.9):
             time.at(t, lambda: setattr(d, "reload_requested", True))
-        for fid in (0x555, 0x121):  # two kinds of bad frame: each has its own rate limit
+        for fid in (0x5AB, 0x121):  # two kinds of bad frame: each has its own rate limit
             time.at(1.1, lambda fid=fid: end.inject(can.Message(arbitration_id=fid,
                                                                 data=b"\x01",
                                                                 is_extended_id=False)))

@@ -15,7 +15,7 @@ from tests.test_drive_node import cmd
 def test_every_watchdog_trip_is_counted_and_logged(caplog: pytest.LogCaptureFixture) -> None:
     bus = can.Bus(interface="virtual", channel="drive-node-exact")
     node = DriveNode(bus, EmulatorConfig())
-    with caplog.at_level(logging.WARNING, logger="drive-emulator"):
+    with caplog.at_level(logging.INFO, logger="drive-emulator"):
         for k in range(3):
             t = k * 1.0
             node.handle(cmd(2.0), t)
@@ -26,5 +26,6 @@ def test_every_watchdog_trip_is_counted_and_logged(caplog: pytest.LogCaptureFixt
             assert node.state == DISABLED
     bus.shutdown()
     assert node.faults == {"CommandTimeout": 3}
-    assert [r.getMessage() for r in caplog.records] == \
-        ["fault CommandTimeout: output off until the controller disables and re-enables"] * 3
+    assert [r.getMessage() for r in caplog.records] == [
+        "enabled", "fault CommandTimeout: output off until the controller disables and re-enables",
+        "fault 1 cleared by disable"] * 3

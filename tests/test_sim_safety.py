@@ -20,7 +20,7 @@ import pytest
 from drive_emulator.faults import FaultConfig
 from drive_emulator.node import FAULT as DRIVE_FAULT
 from sarcd import config, sim
-from sarcd.daemon import Daemon
+from sarcd.daemon import Daemon, StartupError
 from tests.busrig import commands, cycles, from_last_sync, off
 from tests.conftest import run_summary
 from tests.harness import PROTO
@@ -400,3 +400,30 @@ def test_a_reload_without_a_source_is_rejected_and_the_run_goes_on() -> None:
     plain = run(sim_config(RATE))
     assert r.rc == 0 and r.summary["reloads"] == {"rejected": 2}
     assert [(f.name, f.values) for f in r.frames] == [(f.name, f.values) for f in plain.frames]
+
+
+def test_a_stop_request_ends_at_the_next_cycle_with_zero_current() -> None:
+    def sigterm(d: Daemon, end: DaemonEnd, time: SimTime) -> None:
+        time.at(1.0, lambda: setattr(d, "stop_requested", True))  # what SIGTERM does
+
+    r = run(sim_config(RATE), during=sigterm, duration=None)
+    assert r.rc == 0 and r.summary["state"] == "Stopped" and r.summary["faults"] == {}
+    assert r.summary["cycles"] == 1.0 * RATE + 1  # seen at the boundary after the 1.0 s cycle
+    cmds = commands(r.frames)
+    assert off(cmds[-1]) and all(c["Enable"] == 1 for c in cmds[1:-1])
+
+
+def test_no_drive_is_a_startup_error_after_the_timeout() -> None:
+    seen = {}
+
+    def keep(end: DaemonEnd, node, time: SimTime) -> None:
+        seen["end"] = end
+
+    with pytest.raises(StartupError) as info:
+        run(sim_config(RATE, startup_timeout_s=0.2), before=keep, mute_until=1e9)
+    assert str(info.value) == "no valid DriveFeedback from node 1 in 0.2 s"
+    frames = seen["end"].log.frames
+    syncs = [f for f in frames if f.name == "Sync"]
+    assert 0.2 * RATE + 1 <= len(syncs) <= 0.2 * RATE + 2  # until just past the timeout
+    cmds = commands(frames)
+    assert len(cmds) == 2 and all(off(c) for c in cmds)  # start-up and shutdown: never enabled

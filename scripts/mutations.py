@@ -5,8 +5,9 @@
 Each entry names the behaviour, the file, the exact text it replaces and the tests that must
 notice. The tree is copied to a temporary directory once; each mutation is applied there, its
 tests run with the copy first on sys.path, and the file is restored before the next one, so
-this checkout is never touched. Exit 1 if any mutation survived or an entry's old text is no
-longer in its file (after a refactor, a stale entry is an error, not a pass).
+this checkout is never touched. The named tests are first run unmutated and must pass. Exit 1
+if any mutation survived or an entry's old text is no longer in its file (after a refactor, a
+stale entry is an error, not a pass), 2 if the tests fail without a mutation.
 """
 
 from __future__ import annotations
@@ -165,6 +166,13 @@ def main(argv: list[str] | None = None) -> int:
         if not probe.startswith(str(tree)):
             print(f"the copy is not what gets imported ({probe})", file=sys.stderr)
             return 2
+        # A mutant counts as caught only if its tests pass without it.
+        baseline = tuple(dict.fromkeys(t for n in chosen for t in MUTATIONS[n - 1].tests))
+        passed, secs, why = run_tests(tree, baseline)
+        if not passed:
+            print(f"the tests fail without any mutation ({secs:.0f} s): {why}", file=sys.stderr)
+            return 2
+        print(f"baseline: the named tests pass unmutated ({secs:.0f} s)", flush=True)
         for n in chosen:
             m = MUTATIONS[n - 1]
             path = tree / m.file

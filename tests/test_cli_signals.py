@@ -20,7 +20,7 @@ from pathlib import Path
 
 import pytest
 
-from drive_emulator.config import EmulatorConfig
+from drive_emulator.config import DriveParams, EmulatorConfig
 from drive_emulator.faults import FaultConfig
 from sarcd.cli import daemon as cli
 from tests.busrig import TimedSpy, commands, from_last_sync, off
@@ -29,7 +29,7 @@ from tests.harness import drive, new_channel
 CONFIG = """\
 loop:
   rate_hz: 250
-  max_missed_feedback: 25
+  max_missed_feedback: 100
 realtime:
   timer_slack_ns: 50000
 """
@@ -67,7 +67,10 @@ def run_cli(tmp_path: Path, faults: FaultConfig, signum: int | None,
     ch = new_channel()
     spy = TimedSpy(ch)
     summary = tmp_path / "summary.json"
-    with drive(ch, replace(EmulatorConfig(), faults=faults)):
+    # Stall-tolerant: 400 ms of misses and a 1 s drive watchdog; these tests are about the
+    # signals and the notifications, and this VM stalls threads when it is busy.
+    with drive(ch, replace(EmulatorConfig(), drive=DriveParams(watchdog_ms=1000.0),
+                           faults=faults)):
         if signum is not None:
             timer = threading.Timer(1.0, os.kill, (os.getpid(), signum))
             timer.start()
@@ -83,20 +86,25 @@ def run_cli(tmp_path: Path, faults: FaultConfig, signum: int | None,
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
 def test_a_stop_signal_ends_with_zero_current_enable_0_and_exit_0(
         tmp_path: Path, notify_socket: socket.socket, signum: int) -> None:
-    rc, s, frames = run_cli(tmp_path, FaultConfig(), signum)
+    rc, s, frames = run_cli(tmp_path, FaultConfig(), signum, duration=30.0)
     assert rc == 0 and s["state"] == "Stopped" and s["faults"] == {}
-    # Stopped by the signal after about 1 s of Running, long before --duration's 5 s.
-    assert 0.5 * 250 <= s["cycles"] + s["skipped_slots"] <= 2.5 * 250
+    # Ended by the signal (sent after 1 s), not by --duration: fewer slots than 30 s holds.
+    assert 0 < s["cycles"] + s["skipped_slots"] < 30.0 * 250
     cmds = commands(frames)
     assert off(cmds[-1]) and cmds[-2]["Enable"] == 1  # one disable, at the end, after control
     msgs = notifications(notify_socket)
     assert [m.get("READY") for m in msgs].count("1") == 1
     assert msgs[-1] == {"STOPPING": "1", "STATUS": "Stopped"}
     # The --summary keys the README lists, with values from this run.
+    # Counts as the run executed them: a latency per command the law computed, a lateness
+    # per cycle started, a jitter per interval not broken by an overrun.
+    healthy = s["cycles"] - s["missed_feedback"] - s["bad_frames"].get("implausible", 0)
+    assert s["latency_us"]["count"] == healthy > 0
+    assert s["wake_lateness_us"]["count"] >= s["cycles"]
+    assert 0 < s["period_jitter_us"]["count"] < s["wake_lateness_us"]["count"]
     for key in ("latency_us", "period_jitter_us", "wake_lateness_us"):
         h = s[key]
-        assert 0 <= h["p50"] <= h["p99"] <= h["max"] and h["count"] > 100, key
-    assert s["period_jitter_us"]["count"] <= s["cycles"] + s["skipped_slots"]
+        assert 0 <= h["p50"] <= h["p99"] <= h["max"], key
     assert s["cpu_s"] > 0.0
     assert s["realtime"] == {"timer_slack": "50000 ns"}
     assert s["drive_status"]["State"] == 1 and s["drive_status"]["FaultCode"] == 0

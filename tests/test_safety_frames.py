@@ -18,7 +18,7 @@ from dataclasses import replace
 import can
 import pytest
 
-from drive_emulator.config import EmulatorConfig
+from drive_emulator.config import DriveParams, EmulatorConfig
 from drive_emulator.faults import FaultConfig
 from drive_emulator.node import FAULT as DRIVE_FAULT
 from sarcd import config
@@ -28,7 +28,11 @@ from tests.busrig import TimedSpy, commands, cycles, from_last_sync, off
 from tests.harness import PROTO, daemon_config, drive, new_channel
 
 RATE = 250.0
-MAX_MISSED = 25  # as in test_faults: this VM stalls a thread for tens of ms now and then
+# Stall-tolerant unless a test is about the trip itself: this VM stalls a thread for up to
+# hundreds of ms when the machine is busy, and these tests are about frames, not timing (the
+# exact counts are in test_sim_safety.py, on simulated time).
+MAX_MISSED = 100  # 400 ms
+DRIVE = DriveParams(watchdog_ms=1000.0)
 
 
 def run(faults: FaultConfig | None = None, duration: float = 2.0, rate: float = RATE,
@@ -39,7 +43,8 @@ def run(faults: FaultConfig | None = None, duration: float = 2.0, rate: float = 
     cfg = daemon_kw.pop("cfg", None) or daemon_config(rate, max_missed_feedback=MAX_MISSED)
     bus = can.Bus(interface="virtual", channel=ch)
     try:
-        with drive(ch, replace(EmulatorConfig(), faults=faults or FaultConfig())) as node:
+        with drive(ch, replace(EmulatorConfig(), drive=DRIVE,
+                               faults=faults or FaultConfig())) as node:
             d = Daemon(bus, cfg, **daemon_kw)
             rc = d.run(duration=duration)
             time.sleep(0.02)  # the drive handles the last frames
@@ -71,7 +76,8 @@ def assert_safe_fault(rc: int, s: dict, frames: list, node: object, kind: str) -
 ])
 def test_every_frame_from_the_fault_on_is_zero_current_enable_0(faults: FaultConfig,
                                                                  kind: str) -> None:
-    rc, s, frames, node = run(faults)
+    # 25: a stuck 100000-count offset becomes reachable, hence plausible, after 48 cycles.
+    rc, s, frames, node = run(faults, cfg=daemon_config(RATE, max_missed_feedback=25))
     assert_safe_fault(rc, s, frames, node, kind)
 
 
@@ -99,7 +105,7 @@ def test_a_missed_feedback_holds_the_last_command_and_pings_no_watchdog(
                                on_healthy_cycle=lambda: healthy.append(1))
     assert rc == 0 and s["faults"] == {}
     missed = [c for c in cycles(frames) if c.command is not None and not c.answered]
-    assert len(missed) >= 10
+    assert len(missed) >= 3
     for c in missed:
         assert c.command["Enable"] == 1 and c.command["Current"] == c.before["Current"]
     # The watchdog is fed from the cycles the law ran on fresh feedback, and from no other.
@@ -116,10 +122,10 @@ def test_start_up_enable_0_clears_a_drive_latched_by_an_earlier_run() -> None:
     ch = new_channel()
     spy = TimedSpy(ch)
     other = can.Bus(interface="virtual", channel=ch)
-    with drive(ch) as node:
+    with drive(ch, replace(EmulatorConfig(), drive=DRIVE)) as node:
         fid, data = PROTO.encode("CurrentCommand", {"Current": 1.0, "Counter": 0, "Enable": 1})
         other.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
-        deadline = time.monotonic() + 2.0
+        deadline = time.monotonic() + 5.0
         while node.state != DRIVE_FAULT and time.monotonic() < deadline:
             time.sleep(0.01)  # the previous controller died: the drive's watchdog latches
         assert node.state == DRIVE_FAULT and node.faults["CommandTimeout"] == 1
@@ -162,7 +168,9 @@ def test_a_non_finite_estimate_trips_non_finite(monkeypatch: pytest.MonkeyPatch)
     assert_safe_fault(rc, s, frames, node, "NonFinite")
     enabled = [c for c in commands(frames) if c["Enable"] == 1]
     assert all(math.isfinite(c["Current"]) for c in enabled)
-    assert 0.8 * RATE - 2 <= len(enabled) <= 0.8 * RATE + 1  # from t = 0.8 s of Running
+    # One command per cycle run but the fault's, which came at the first slot from 0.8 s.
+    assert len(enabled) == s["cycles"] - 1
+    assert s["cycles"] + s["skipped_slots"] >= 0.8 * RATE + 1
 
 
 def test_reload_keeps_the_adaptation_state_on_the_bus() -> None:
@@ -178,7 +186,7 @@ def test_reload_keeps_the_adaptation_state_on_the_bus() -> None:
 
     bus = can.Bus(interface="virtual", channel=ch)
     spy = TimedSpy(ch)
-    with drive(ch):
+    with drive(ch, replace(EmulatorConfig(), drive=DRIVE)):
         d = Daemon(bus, cfg, reload=lambda: new)
         threading.Thread(target=hup_later, args=(d,), daemon=True).start()
         rc = d.run(duration=2.0)

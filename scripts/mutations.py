@@ -106,7 +106,7 @@ MUTATIONS = [
              "                return None\n",
              '                self.bad_frames["stale_counter"] += 1\n',
              (f"{SAFETY}::test_answers_a_cycle_late_are_stale_and_never_used",
-              f"{SIM}::test_every_fault_ends_in_zero_current_enable_0", "tests/test_faults.py")),
+              f"{SIM}::test_every_fault_ends_in_zero_current_enable_0")),
     Mutation("the adaptation sign ((B+k)^ update)", "sarcd/control/sarc.py",
              "Bk -= dt * (o1[1] * v * r", "Bk += dt * (o1[1] * v * r",
              ("tests/test_control.py",)),

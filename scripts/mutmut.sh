@@ -3,7 +3,7 @@
 # the daemon's cycle, safety state machine, reload and configuration checks; the scheduler's
 # deadlines; the SARC and PD steps; the drive node's commands, watchdog and latches. Judged
 # by the deterministic tests only (simulated-time rig, law, scheduler, drive node). Prints the
-# score and every surviving mutant with its diff. Not in CI: about 15 min on this machine.
+# score and every surviving mutant with its diff. Not in CI: 592 mutants took 25 min here.
 #
 #   bash scripts/mutmut.sh            # the selection below
 #   bash scripts/mutmut.sh 'sarcd.loop.*'   # or any mutmut name globs

@@ -54,8 +54,11 @@ class SimBus(can.BusABC):
     """sarcd's bus, and the timeline: the drive node, the wire, scheduled actions, a log."""
 
     def __init__(self, emulator: EmulatorConfig | None = None, latency: float = LATENCY,
-                 tick: float = TICK) -> None:
+                 tick: float = TICK, mute_until: float = 0.0,
+                 gone_at: float | None = None) -> None:
         self.t = 0.0
+        self.mute_until = mute_until  # a drive still booting: it hears, says nothing
+        self.gone_at = gone_at  # the interface vanishes: sarcd's receive fails from then on
         self.latency, self.tick_period = latency, tick
         self.events: list[_Event] = []
         self._seq = itertools.count()
@@ -84,6 +87,8 @@ class SimBus(can.BusABC):
         heapq.heappush(self.events, _Event(t, next(self._seq), "action", action))
 
     def post(self, sender: str, msg: can.Message) -> None:
+        if sender == "drive" and self.t < self.mute_until:
+            return
         msg = can.Message(arbitration_id=msg.arbitration_id, data=bytes(msg.data),
                           is_extended_id=msg.is_extended_id,
                           is_remote_frame=msg.is_remote_frame, timestamp=self.t)
@@ -132,6 +137,8 @@ class SimBus(can.BusABC):
     def recv(self, timeout: float | None = None) -> can.Message | None:
         # BusABC.recv re-polls until its wall-clock timeout: on this timeline that would let
         # simulated time run on, so the whole receive is ours.
+        if self.gone_at is not None and self.t >= self.gone_at:
+            raise can.CanOperationError("Network is down", error_code=100)
         deadline = self.t + (timeout if timeout is not None else 3600.0)
         while not self.inbox:
             t_next = min(self.events[0].t if self.events else float("inf"),
@@ -181,16 +188,18 @@ def run(cfg: DaemonConfig | None = None, faults: FaultConfig | None = None,
         duration: float = 2.0, stall: Callable[[float], float] | None = None,
         before: Callable[[SimBus, DriveNode], None] | None = None,
         during: Callable[[Daemon, SimBus], None] | None = None,
-        emulator: EmulatorConfig | None = None, **daemon_kw) -> Run:
+        emulator: EmulatorConfig | None = None, mute_until: float = 0.0,
+        gone_at: float | None = None, **daemon_kw) -> Run:
     """One run of sarcd against the emulated drive on the simulated timeline.
 
     ``before(bus, drive)`` acts before sarcd starts; ``during(daemon, bus)`` before its loop
-    (use ``bus.at(t, ...)`` to act mid-run); ``stall(t)`` freezes sarcd in its sleeps.
+    (use ``bus.at(t, ...)`` to act mid-run); ``stall(t)`` freezes sarcd in its sleeps;
+    ``mute_until`` keeps the drive silent until then; ``gone_at`` takes the interface away.
     """
     emu = emulator or EmulatorConfig()
     if faults is not None:
         emu = replace(emu, faults=faults)
-    bus = SimBus(emu)
+    bus = SimBus(emu, mute_until=mute_until, gone_at=gone_at)
     if stall is not None:
         bus.stall = stall
     if before is not None:

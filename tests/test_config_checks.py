@@ -30,18 +30,20 @@ def test_the_refusal_names_file_key_figures_and_remedy() -> None:
         "above bus.max_load_pct 80%; lower the rate, drive fewer axes or raise the bitrate")
     slow = replace(cfg, bus=replace(cfg.bus, bitrate=500_000), loop=replace(cfg.loop,
                                                                           rate_hz=1500.0))
-    with pytest.raises(ConfigError, match="1500 Hz needs up to 91% of 500000 bit/s"):
+    with pytest.raises(ConfigError, match="1 axis at 1500 Hz needs up to 92% of 500000 bit/s"):
         check(slow, "f.yaml")
 
 
 def test_bus_load_counts_every_frame_at_its_worst_case_length() -> None:
     cfg = DaemonConfig()
-    # Sync 65 + CurrentCommand 95 + DriveFeedback 135 bits a cycle; ControllerStatus 135 bits
-    # at 10 Hz and DriveStatus 135 bits at the drive's 100 Hz at most.
+    # Sync 65 + CurrentCommand 95 + DriveFeedback 135 bits a cycle; ControllerStatus,
+    # ControllerTelemetry and ControllerEffort 135 bits each at 10 Hz, and DriveStatus 135 bits
+    # at the drive's 100 Hz at most.
     assert bus_load_pct(at_rate(cfg, 1000.0)) == pytest.approx(
-        100 * (295 * 1000 + 135 * 10 + 135 * 100) / 1e6)
+        100 * (295 * 1000 + 3 * 135 * 10 + 135 * 100) / 1e6, rel=1e-12)  # of 1 Mbit/s
     fast_status = replace(cfg, loop=replace(cfg.loop, status_rate_hz=100.0))
-    assert bus_load_pct(fast_status) - bus_load_pct(cfg) == pytest.approx(100 * 135 * 90 / 1e6)
+    assert bus_load_pct(fast_status) - bus_load_pct(cfg) == \
+        pytest.approx(100 * 3 * 135 * 90 / 1e6)
 
 
 def test_reload_changes_names_the_sections_that_changed() -> None:

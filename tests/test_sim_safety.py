@@ -20,7 +20,7 @@ import pytest
 from drive_emulator.faults import FaultConfig
 from drive_emulator.node import FAULT as DRIVE_FAULT
 from sarcd import config, sim
-from sarcd.daemon import Daemon
+from sarcd.daemon import Daemon, StartupError
 from tests.busrig import commands, cycles, from_last_sync, off
 from tests.conftest import run_summary
 from tests.harness import PROTO
@@ -50,17 +50,27 @@ def assert_safe_fault(r, kind: str) -> None:
                                        "EncoderError": 6, "BadFeedback": 7}[kind]
 
 
-@pytest.mark.parametrize("faults,kind,t_fault", [
-    (FaultConfig(fault_at_s=0.8, fault_kind="OverCurrent"), "DriveFault", 0.8),
-    (FaultConfig(fault_at_s=0.8, fault_kind="EncoderError"), "EncoderError", 0.8),
-    (FaultConfig(spike_fraction=1.0), "BadFeedback", 0.0),
-    (FaultConfig(silent_at_s=0.8, silent_for_s=1.0), "FeedbackLost", 0.8),
-    (FaultConfig(delay_ms=6.0), "FeedbackLost", 0.0),  # every answer a cycle late: stale
+FAULT_LINE = "fault {}: {}; commanding zero current and disabling every drive"
+
+
+@pytest.mark.parametrize("faults,kind,t_fault,detail", [
+    (FaultConfig(fault_at_s=0.8, fault_kind="OverCurrent"), "DriveFault", 0.8,
+     "feedback carries the drive's fault bit"),
+    (FaultConfig(fault_at_s=0.8, fault_kind="EncoderError"), "EncoderError", 0.8,
+     "drive reports an encoder error"),
+    (FaultConfig(spike_fraction=1.0), "BadFeedback", 0.0, "5 implausible feedbacks in a row"),
+    (FaultConfig(silent_at_s=0.8, silent_for_s=1.0), "FeedbackLost", 0.8,
+     "5 cycles without feedback"),
+    (FaultConfig(delay_ms=6.0), "FeedbackLost", 0.0,  # every answer a cycle late: stale
+     "5 cycles without feedback"),
 ])
 def test_every_fault_ends_in_zero_current_enable_0(faults: FaultConfig, kind: str,
-                                                    t_fault: float) -> None:
-    r = run(sim_config(RATE), faults=faults, duration=2.0)
+                                                    t_fault: float, detail: str,
+                                                    caplog: pytest.LogCaptureFixture) -> None:
+    with caplog.at_level(logging.ERROR, logger="sarcd"):
+        r = run(sim_config(RATE), faults=faults, duration=2.0)
     assert_safe_fault(r, kind)
+    assert [m.getMessage() for m in caplog.records] == [FAULT_LINE.format(kind, detail)]
     n = r.summary["cycles"]
     assert t_fault * RATE <= n <= t_fault * RATE + 6  # 5 misses, or the next feedback
     if kind == "FeedbackLost":
@@ -69,6 +79,51 @@ def test_every_fault_ends_in_zero_current_enable_0(faults: FaultConfig, kind: st
         assert r.summary["bad_frames"]["stale_counter"] == 4  # the 5th is still in flight
     if kind == "BadFeedback":
         assert r.summary["bad_frames"]["implausible"] == 5
+
+
+@pytest.mark.parametrize("code,kind", [(3, "EncoderError"), (2, "DriveFault"),
+                                       (1, "DriveFault")])
+def test_a_fault_in_the_drive_heartbeat_alone_trips(code: int, kind: str,
+                                                    caplog: pytest.LogCaptureFixture) -> None:
+    status = {"State": 2, "FaultCode": code, "MeasuredCurrent": 0.0, "TimeSinceCommand": 0.0,
+              "Heartbeat": 7}
+
+    def heartbeat(d: Daemon, bus: SimBus) -> None:
+        bus.at(1.0, lambda: bus.inject(frame("DriveStatus", **status)))
+
+    with caplog.at_level(logging.ERROR, logger="sarcd"):
+        r = run(sim_config(RATE), during=heartbeat)
+    assert_safe_fault(r, kind)
+    assert [m.getMessage() for m in caplog.records] == \
+        [FAULT_LINE.format(kind, f"drive reports fault code {code}")]
+    assert r.summary["drive_status"] == status  # the last DriveStatus sarcd read
+
+
+def test_a_fault_heartbeat_before_running_is_only_recorded() -> None:
+    status = {"State": 2, "FaultCode": 1, "MeasuredCurrent": 0.0, "TimeSinceCommand": 0.0,
+              "Heartbeat": 7}
+    r = run(sim_config(RATE), before=lambda bus, node: bus.inject(
+        frame("DriveStatus", **status)), duration=0.5)
+    assert r.rc == 0 and r.summary["faults"] == {}  # the start-up Enable 0 clears the drive
+
+
+def test_the_interface_vanishing_is_a_bus_fault(caplog: pytest.LogCaptureFixture) -> None:
+    with caplog.at_level(logging.ERROR, logger="sarcd"):
+        r = run(sim_config(RATE), gone_at=1.0)
+    assert_safe_fault(r, "BusError")
+    assert [m.getMessage() for m in caplog.records] == \
+        [FAULT_LINE.format("BusError", "receive failed: Network is down [Error Code 100]")]
+
+
+def test_control_time_starts_at_the_first_feedback() -> None:
+    """A drive that answers only from 0.1 s on: the law starts from t = 0 then, so its
+    commands are those of a run whose drive answered at once, and --duration counts from
+    there too."""
+    plain, late = run(sim_config(RATE)), run(sim_config(RATE), mute_until=0.1)
+    assert late.rc == plain.rc == 0
+    assert late.summary["cycles"] == plain.summary["cycles"]
+    on = [[c["Current"] for c in commands(r.frames) if c["Enable"] == 1] for r in (plain, late)]
+    assert on[0] == on[1] and len(on[0]) == plain.summary["cycles"]
 
 
 def test_feedback_lost_after_exactly_max_missed_with_the_command_held() -> None:
@@ -269,8 +324,15 @@ def test_tracking_over_the_bus_matches_the_simulator() -> None:
     assert r.rc == 0
     ratio = r.summary["rms_error_last_1s"] / ref["rms_error_last_1s"]
     assert 0.8 <= ratio <= 1.1
-    assert r.summary["final_estimates"]["J"] == pytest.approx(ref["final_estimates"]["J"],
-                                                              abs=0.01)
+    # Measured against sarc-sim: J^ 0.15 %, (B+k)^ 0.1 %, tau_st^ 1.7 %, Psi^ up to 8 %.
+    got, want = r.summary["final_estimates"], ref["final_estimates"]
+    assert got["J"] == pytest.approx(want["J"], abs=0.01)
+    assert got["B_plus_kvis"] == pytest.approx(want["B_plus_kvis"], rel=0.01)
+    assert got["tau_st"] == pytest.approx(want["tau_st"], rel=0.05)
+    # Psi^ integrates |r| beyond its dead-zone; the rig's 100 us bus latency raises the small
+    # ones (measured psi2 0.047 against 0.035, psi3 0.012 against 0.009).
+    assert got["Psi"][0] == pytest.approx(want["Psi"][0], rel=0.05)
+    assert got["Psi"] == pytest.approx(want["Psi"], rel=0.4)
 
 
 GOLDEN_LOG = [
@@ -279,11 +341,12 @@ GOLDEN_LOG = [
     ("WARNING", "node 1: no feedback for cycle 25, holding -21.654 A"),
     ("WARNING", "node 1: implausible feedback in cycle 41 (position 38.2891 rad, velocity "
                 "-0.826 rad/s), holding -24.933 A"),
-    ("INFO", "reload applied at cycle 76: sarc (adaptation state kept)"),
+    ("INFO", "reload applied at cycle 76: sarc, pd (adaptation state kept)"),
     ("ERROR", "reload rejected, running on the old configuration: bus changed; that needs a "
               "restart"),
     ("INFO", "reload applied at cycle 226: no change (adaptation state kept)"),
-    ("WARNING", "ignored frame 0x555: unknown_id: 0x555 is not in sarcd.dbc"),
+    ("WARNING", "ignored frame 0x5AB: unknown_id: 0x5AB is not in sarcd.dbc"),
+    ("WARNING", "ignored frame 0x121: wrong_length: DriveFeedback has 1 bytes, DBC says 8"),
     ("WARNING", "node 1: no feedback for cycle 35, holding 0.541 A (12 more since last report)"),
     ("WARNING", "overrun: 1 cycles so far, 7 slots skipped"),
     ("WARNING", "node 1: implausible feedback in cycle 129 (position 38.1779 rad, velocity "
@@ -300,17 +363,21 @@ def test_the_log_says_what_happened(caplog: pytest.LogCaptureFixture) -> None:
     the reason, rate-limited warnings with the count held back, the overrun, the fault. On
     simulated time every figure in it is exact."""
     cfg = sim_config(RATE)
-    new = replace(cfg, sarc=replace(cfg.sarc, K_D=3.0))
+    new = replace(cfg, sarc=replace(cfg.sarc, K_D=3.0), pd=replace(cfg.pd, kd=3.0))
     moved = replace(cfg, bus=replace(cfg.bus, node_id=3))
-    answers = iter([new, moved, None, new])  # None: the file could not be read
+    # None: the file was invalid (rejected before it reaches the daemon, counted here); a
+    # rejection after it must add to the count, not set it.
+    answers = iter([new, None, moved, new])
     stalled: list[float] = []
 
     def during(d: Daemon, bus: SimBus) -> None:
         d.reload = lambda: next(answers)
         for t in (0.3, 0.5, 0.7, 0.9):
             bus.at(t, lambda: setattr(d, "reload_requested", True))
-        bus.at(1.1, lambda: bus.inject(can.Message(arbitration_id=0x555, data=b"\x01",
-                                                    is_extended_id=False)))
+        for fid in (0x5AB, 0x121):  # two kinds of bad frame: each has its own rate limit
+            bus.at(1.1, lambda fid=fid: bus.inject(can.Message(arbitration_id=fid,
+                                                                data=b"\x01",
+                                                                is_extended_id=False)))
 
     def stall(t: float) -> float:
         if t >= 1.3 and not stalled:
@@ -325,3 +392,41 @@ def test_the_log_says_what_happened(caplog: pytest.LogCaptureFixture) -> None:
     assert r.rc == 1 and r.summary["reloads"] == {"applied": 2, "rejected": 2}
     assert [(rec.levelname, rec.getMessage()) for rec in caplog.records
             if rec.name == "sarcd"] == GOLDEN_LOG
+
+
+def test_a_reload_without_a_source_is_rejected_and_the_run_goes_on() -> None:
+    def hup(d: Daemon, bus: SimBus) -> None:
+        for t in (0.5, 0.7):
+            bus.at(t, lambda: setattr(d, "reload_requested", True))
+
+    r = run(sim_config(RATE), during=hup, reload=None)
+    plain = run(sim_config(RATE))
+    assert r.rc == 0 and r.summary["reloads"] == {"rejected": 2}
+    assert [(f.name, f.values) for f in r.frames] == [(f.name, f.values) for f in plain.frames]
+
+
+def test_a_stop_request_ends_at_the_next_cycle_with_zero_current() -> None:
+    def sigterm(d: Daemon, bus: SimBus) -> None:
+        bus.at(1.0, lambda: setattr(d, "stop_requested", True))  # what SIGTERM does
+
+    r = run(sim_config(RATE), during=sigterm, duration=None)
+    assert r.rc == 0 and r.summary["state"] == "Stopped" and r.summary["faults"] == {}
+    assert r.summary["cycles"] == 1.0 * RATE + 1  # seen at the boundary after the 1.0 s cycle
+    cmds = commands(r.frames)
+    assert off(cmds[-1]) and all(c["Enable"] == 1 for c in cmds[1:-1])
+
+
+def test_no_drive_is_a_startup_error_after_the_timeout() -> None:
+    seen = {}
+
+    def keep(bus: SimBus, node) -> None:
+        seen["bus"] = bus
+
+    with pytest.raises(StartupError) as info:
+        run(sim_config(RATE, startup_timeout_s=0.2), before=keep, mute_until=1e9)
+    assert str(info.value) == "no valid DriveFeedback from node 1 in 0.2 s"
+    frames = seen["bus"].frames()
+    syncs = [f for f in frames if f.name == "Sync"]
+    assert 0.2 * RATE + 1 <= len(syncs) <= 0.2 * RATE + 2  # until just past the timeout
+    cmds = commands(frames)
+    assert len(cmds) == 2 and all(off(c) for c in cmds)  # start-up and shutdown: never enabled

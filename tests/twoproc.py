@@ -65,7 +65,13 @@ def silent_drive(bus: rig.Bus, out: Path, rate: float, emu: list[str]) -> dict:
     summary = out / "summary.json"
     with rig.Rig(bus, out) as r:
         drive = r.start_emulator("--json", *emu, stdout=out / "emulator.json")
-        d = r.start("sarcd", ["--rate", str(rate), *SARCD_EXTRA, "--summary", str(summary)])
+        # The default 5 misses, not the ride-through tolerance: while the drive is stopped its
+        # udp socket queues every frame sarcd sends, and 125 cycles' worth overflowed it, so the
+        # last frame (Enable 0), the one this test needs the drive to read, was dropped.
+        trip = out / "trip.yaml"
+        trip.write_text("loop:\n  max_missed_feedback: 5\n")
+        d = r.start("sarcd", ["--rate", str(rate), *SARCD_EXTRA, "--config", str(trip),
+                              "--summary", str(summary)])
         wait_for(lambda: running(d), rig.START_TIMEOUT_S, "sarcd Running")
         time.sleep(0.5)
         drive.popen.send_signal(signal.SIGSTOP)  # the drive goes silent mid-run

@@ -90,7 +90,9 @@ class BusConfig:
     bitrate: int | None = option(None, unit="bit/s", ge=10_000, le=1_000_000,
                                  doc="nominal bitrate, for the bus-load check (and interfaces "
                                      "that set it); null = 1000000 for the check")
-    node_id: int = option(1, ge=0, le=15, doc="axis node id, the low 4 bits of every frame ID")
+    node_id: int = option(1, ge=0, le=127, doc="axis node id; its range depends on the drive "
+                                             "profile (native: 0..15, the low 4 bits of every "
+                                             "frame ID)")
     max_load_pct: float = option(80.0, unit="%", gt=0.0, le=100.0,
                                  doc="the control traffic may use at most this share of the "
                                      "bitrate (worst-case stuffing); sarcd refuses a higher "

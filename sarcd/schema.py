@@ -155,6 +155,8 @@ def build(cls: type[T], data: Any, source: str = "<config>", prefix: str = "") -
             raise ConfigError(source, key, "required key is missing")
     try:
         obj = cls(**values)
+    except ConfigError as exc:  # a cross-field check that names its key
+        raise ConfigError(source, _join(prefix, exc.key), exc.reason) from None
     except ValueError as exc:  # cross-field checks in __post_init__
         raise ConfigError(source, prefix, str(exc)) from None
     return obj

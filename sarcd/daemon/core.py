@@ -31,7 +31,7 @@ from sarcd.daemon.settings import (
 )
 from sarcd.daemon.telemetry import LoopRate, TelemetrySender
 from sarcd.link.base import Link, LinkError, Sample
-from sarcd.link.native import NativeLink
+from sarcd.link.profiles import make_link
 from sarcd.loop import Deadlines, Histogram, RateLimitedLog
 from sarcd.record import Recorder
 from sarcd.rt import freeze_heap
@@ -67,11 +67,11 @@ class Daemon:
         keep = None if keep_all else int(cfg.keep_seconds * cfg.loop.rate_hz)
         self.axes = [Axis(a, self.period, cfg.loop.max_missed_feedback, keep, self.warn.warn)
                      for a in axes_of(cfg)]
-        self.link = link or NativeLink(
-            bus, {a.node: a.cfg.counts_per_rev for a in self.axes}, clock=clock,
-            send_timeout=self.period, status_rate_hz=cfg.loop.status_rate_hz,
-            warn=self.warn.warn)
-        self.telemetry = TelemetrySender(bus, self.period, self.warn.warn)
+        self.link = link or make_link(
+            cfg.link, bus, {a.node: a.cfg.counts_per_rev for a in self.axes}, self.period,
+            cfg.loop.status_rate_hz, clock=clock, warn=self.warn.warn)
+        self.telemetry = TelemetrySender(bus, self.period, self.warn.warn,
+                                         with_status=cfg.link.kind != "native")
         self.loop_rate = LoopRate(cfg.loop.rate_hz)
         self.state = STARTING
         self.fault: str | None = None
@@ -163,11 +163,15 @@ class Daemon:
         if now < self._next_status:
             return
         self._next_status = now + 1.0 / self.cfg.loop.status_rate_hz
-        code = ControllerFault[self.fault] if self.fault else ControllerFault.NoFault
+        # A profile's own fault kinds (HeartbeatLost, DriveNmt, ...) have no code of their own
+        # in the DBC: they are the drive's.
+        code = ControllerFault.__members__.get(self.fault, ControllerFault.DriveFault) \
+            if self.fault else ControllerFault.NoFault
         rate = self.loop_rate.take(self.sched.k, self.sched.skipped)
         for axis in self.axes:
             est = axis.ctrl.estimates(axis.law_state)
             self.link.heartbeat(axis.node, self.state, code, self.sched.overruns, est)
+            self.telemetry.status(axis.node, self.state, code, self.sched.overruns, est)
             self.telemetry.send(axis.node, rate, axis.missed_feedback, axis.period_figures.take(),
                                 est, axis.rho)
 
@@ -224,7 +228,12 @@ class Daemon:
         """Run until stopped, ``duration`` seconds of Running, or a fault. Returns the exit code."""
         self.warm_up()
         freeze_heap()
-        self.link.arm(self.cfg.loop.startup_timeout_s)
+        try:
+            self.link.arm(self.cfg.loop.startup_timeout_s)
+        except LinkError as exc:  # a refusal during bring-up is the drive's fault
+            self.trip(exc.kind, exc.detail, exc.node)
+            self.shutdown()
+            return 1
         self._set_state(WAIT_FEEDBACK)
         self.sched.start()
         t_begin = self.clock()

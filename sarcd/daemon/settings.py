@@ -9,10 +9,14 @@ from sarcd import config
 from sarcd.daemon.telemetry import telemetry_frames
 from sarcd.inspect.busstats import worst_case_bits
 from sarcd.link.base import FrameSpec
-from sarcd.link.native import native_frames
+from sarcd.link.profiles import KINDS, NATIVE, NODE_RANGE, LinkSpec, profile_frames
 from sarcd.protocol import Protocol
 from sarcd.rt import RealtimeConfig
 from sarcd.schema import ConfigError, option
+
+# The telemetry frames (dbc/sarcd.dbc) carry the node in the low 4 bits of their IDs, in every
+# profile: an axis above 15 would alias another axis's telemetry.
+TELEMETRY_NODES = (0, 15)
 
 
 @dataclass(frozen=True)
@@ -32,7 +36,8 @@ class DriveLimits:
 class AxisConfig(DriveLimits, config.LawConfig):
     """One entry of ``axes:``. A key it does not give takes the top level's value."""
 
-    node_id: int = option(1, ge=0, le=15, doc="the axis's node id, the low 4 bits of its IDs")
+    node_id: int = option(1, ge=0, le=127,
+                          doc="the axis's node id, in the range of the link's profile")
 
 
 # The top-level keys an entry of ``axes:`` inherits when it does not give them.
@@ -44,6 +49,9 @@ class DaemonConfig(DriveLimits, config.LawConfig):
     bus: config.BusConfig = option(config.BusConfig(), doc="CAN bus")
     loop: config.LoopConfig = option(config.LoopConfig(), doc="control loop timing")
     realtime: RealtimeConfig = option(RealtimeConfig(), doc="scheduling, memory locking")
+    link: LinkSpec = option(NATIVE, kinds=KINDS,
+                            doc="the drives' profile (kind: native, cia402 or odrive) and its "
+                                "parameters")
     keep_seconds: float = option(120.0, unit="s", gt=0.0,
                                  doc="history kept in memory for the summary when not "
                                      "recording to a file (bounded for long runs)")
@@ -68,6 +76,22 @@ class DaemonConfig(DriveLimits, config.LawConfig):
         dup = sorted({n for n in nodes if nodes.count(n) > 1})
         if dup:
             raise ValueError(f"axes: node_id {', '.join(map(str, dup))} given twice")
+        keys = [f"axes[{n}].node_id" for n in range(len(self.axes))] or ["bus.node_id"]
+        lo, hi = NODE_RANGE[self.link.kind]
+        for key, node in zip(keys, nodes or [self.bus.node_id], strict=True):
+            if not lo <= node <= hi:
+                raise ConfigError("", key, f"must be at least {lo} and at most {hi} for the "
+                                           f"{self.link.kind} profile, got {node}")
+            if not TELEMETRY_NODES[0] <= node <= TELEMETRY_NODES[1]:
+                raise ConfigError("", key, f"must be at most {TELEMETRY_NODES[1]}: the telemetry "
+                                           "frames carry the node in 4 bits in every profile, "
+                                           f"got {node}")
+        link_ids = {f.can_id for f in link_only_frames(self)}
+        clash = sorted(link_ids & {f.can_id for f in own_frames(self)})
+        if clash:
+            raise ConfigError("", "link", f"the {self.link.kind} frames "
+                                          f"{', '.join(f'0x{i:03X}' for i in clash)} collide "
+                                          "with sarcd's telemetry frames of the axes in use")
 
 
 def axes_of(cfg: DaemonConfig) -> tuple[AxisConfig, ...]:
@@ -77,12 +101,22 @@ def axes_of(cfg: DaemonConfig) -> tuple[AxisConfig, ...]:
     return (AxisConfig(node_id=cfg.bus.node_id, **{k: getattr(cfg, k) for k in INHERITED}),)
 
 
+def link_only_frames(cfg: DaemonConfig, proto: Protocol | None = None) -> list[FrameSpec]:
+    """What the chosen profile's link and drives put on the bus."""
+    return profile_frames(cfg.link, [a.node_id for a in axes_of(cfg)], 1.0 / cfg.loop.rate_hz,
+                          cfg.loop.status_rate_hz, proto)
+
+
+def own_frames(cfg: DaemonConfig, proto: Protocol | None = None) -> list[FrameSpec]:
+    """The daemon's own telemetry frames; ControllerStatus too where the link has no frame of
+    its own for it (every profile but native)."""
+    return telemetry_frames(proto or Protocol(), [a.node_id for a in axes_of(cfg)],
+                            cfg.loop.status_rate_hz, with_status=cfg.link.kind != "native")
+
+
 def link_frames(cfg: DaemonConfig, proto: Protocol | None = None) -> list[FrameSpec]:
     """The link's frames and the daemon's own telemetry frames (sent in every profile)."""
-    proto = proto or Protocol()
-    nodes = [a.node_id for a in axes_of(cfg)]
-    return native_frames(proto, nodes, cfg.loop.status_rate_hz) + \
-        telemetry_frames(proto, nodes, cfg.loop.status_rate_hz)
+    return link_only_frames(cfg, proto) + own_frames(cfg, proto)
 
 
 def bus_load_pct(cfg: DaemonConfig, proto: Protocol | None = None) -> float:

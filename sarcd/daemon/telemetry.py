@@ -17,6 +17,7 @@ from sarcd.link.base import FrameSpec
 from sarcd.protocol import MessageCodec, Protocol
 
 MESSAGES = ("ControllerTelemetry", "ControllerEffort")
+STATUS = "ControllerStatus"  # the native link's heartbeat; ours in the other profiles
 Warn = Callable[..., None]
 
 
@@ -64,12 +65,13 @@ class LoopRate:
         return self.last
 
 
-def telemetry_frames(proto: Protocol, nodes: Sequence[int],
-                     status_rate_hz: float) -> list[FrameSpec]:
-    """Both frames of every axis at the status rate, for the bus-load check. Sent, not
-    received: they stay out of the receive filters."""
+def telemetry_frames(proto: Protocol, nodes: Sequence[int], status_rate_hz: float,
+                     with_status: bool = False) -> list[FrameSpec]:
+    """Both frames of every axis at the status rate (ControllerStatus too ``with_status``), for
+    the bus-load check. Sent, not received: they stay out of the receive filters."""
+    names = (STATUS, *MESSAGES) if with_status else MESSAGES
     return [FrameSpec(proto[name].frame_id(n), proto[name].length, rate_hz=status_rate_hz,
-                      rx=False) for n in nodes for name in MESSAGES]
+                      rx=False) for n in nodes for name in names]
 
 
 def clipped(codec: MessageCodec, values: Mapping[str, float]) -> dict[str, float]:
@@ -88,10 +90,13 @@ class TelemetrySender:
     """Encodes and sends both frames of one axis; a failed send is counted and survived."""
 
     def __init__(self, bus: can.BusABC, send_timeout: float, warn: Warn,
-                 proto: Protocol | None = None) -> None:
+                 proto: Protocol | None = None, with_status: bool = False) -> None:
         self.bus, self.send_timeout, self.warn = bus, send_timeout, warn
         proto = proto or Protocol()
         self._codec = {name: proto[name] for name in MESSAGES}
+        self._status = proto[STATUS] if with_status else None
+        if self._status is not None:
+            self._status.encode(clipped(self._status, {}))
         self.send_errors = 0
         for codec in self._codec.values():  # the first call pays for lazy set-up: not in a cycle
             codec.encode(clipped(codec, {}))
@@ -100,11 +105,22 @@ class TelemetrySender:
              estimates: Mapping[str, float], rho: float) -> None:
         values = {"CycleRate": rate_hz, "MissedFeedback": missed, **figures,
                   "BkHat": estimates.get("B_plus_kvis", 0.0), "RhoHat": rho}
-        for name, codec in self._codec.items():
-            data = codec.encode(clipped(codec, values))
-            try:
-                self.bus.send(can.Message(arbitration_id=codec.frame_id(node), data=data,
-                                          is_extended_id=False), timeout=self.send_timeout)
-            except can.CanError as exc:
-                self.send_errors += 1
-                self.warn("send", "send %s failed: %s", name, exc)
+        for codec in self._codec.values():
+            self._send(node, codec, values)
+
+    def status(self, node: int, state: int, fault: int, overruns: int,
+               estimates: Mapping[str, float]) -> None:
+        """ControllerStatus, when the link has no heartbeat of its own to carry it."""
+        if self._status is not None:
+            self._send(node, self._status, {
+                "State": state, "FaultCode": fault, "Overruns": overruns,
+                "JHat": estimates.get("J", 0.0), "TauStHat": estimates.get("tau_st", 0.0)})
+
+    def _send(self, node: int, codec: MessageCodec, values: Mapping[str, float]) -> None:
+        data = codec.encode(clipped(codec, values))
+        try:
+            self.bus.send(can.Message(arbitration_id=codec.frame_id(node), data=data,
+                                      is_extended_id=False), timeout=self.send_timeout)
+        except can.CanError as exc:
+            self.send_errors += 1
+            self.warn("send", "send %s failed: %s", codec.name, exc)

@@ -1,0 +1,85 @@
+"""sarcd.yaml's ``link:`` choice: the profile's parameters through the schema, the node range
+each profile can address, the frames it puts on the bus (bus load, receive filters), and the
+telemetry frames kept clear of the profile's IDs."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import pytest
+
+from sarcd import config
+from sarcd.daemon.settings import DaemonConfig, bus_load_pct, link_frames
+from sarcd.link.base import receive_ids
+from sarcd.link.cia402 import Cia402Link
+from sarcd.link.odrive import ODriveLink
+from sarcd.link.profiles import make_link
+from sarcd.schema import ConfigError
+
+
+def load(data: dict[str, Any]) -> DaemonConfig:
+    return config.from_dict(DaemonConfig, data, "sarcd.yaml")
+
+
+def test_native_is_the_default_and_the_profiles_take_their_own_parameters() -> None:
+    assert load({}).link.kind == "native"
+    cia = load({"link": {"kind": "cia402", "master_id": 100, "stop": "disable_operation"}})
+    assert (cia.link.params.master_id, cia.link.params.stop) == (100, "disable_operation")
+    od = load({"link": {"kind": "odrive", "sampling": "rtr", "torque_constant": 0.08}})
+    assert (od.link.params.sampling, od.link.params.torque_constant) == ("rtr", 0.08)
+
+
+@pytest.mark.parametrize(("data", "key", "reason"), [
+    ({"link": {"kind": "spi"}}, "link.kind", "must be one of native, cia402, odrive"),
+    ({"link": {"kind": "cia402", "sampling": "rtr"}}, "link.sampling", "unknown key"),
+    ({"link": {"kind": "odrive", "heartbeat_timeout": 0.05}}, "link",
+     "heartbeat_timeout must exceed"),
+    ({"bus": {"node_id": 16}}, "bus.node_id", "at most 15 for the native profile"),
+    ({"link": {"kind": "cia402"}, "bus": {"node_id": 0}}, "bus.node_id",
+     "at least 1 and at most 127 for the cia402 profile"),
+    ({"link": {"kind": "odrive"}, "axes": [{"node_id": 3}, {"node_id": 64}]}, "axes[1].node_id",
+     "at most 63 for the odrive profile"),
+    ({"link": {"kind": "cia402"}, "axes": [{"node_id": 1}, {"node_id": 20}]}, "axes[1].node_id",
+     "telemetry frames carry the node in 4 bits"),
+    # sarcd's CANopen heartbeat 0x700 + 17 is node 1's ControllerStatus 0x711.
+    ({"link": {"kind": "cia402", "master_id": 17}}, "link", "0x711 collide"),
+])
+def test_profile_errors_name_the_key(data: dict[str, Any], key: str, reason: str) -> None:
+    with pytest.raises(ConfigError) as e:
+        load(data)
+    assert e.value.key == key and reason in str(e.value)
+    assert str(e.value).startswith(f"sarcd.yaml: {key}: ")
+
+
+def test_cia402_and_odrive_accept_their_wider_node_ranges() -> None:
+    assert load({"link": {"kind": "cia402"}, "bus": {"node_id": 15}}).bus.node_id == 15
+    assert load({"link": {"kind": "odrive"}, "bus": {"node_id": 0}}).bus.node_id == 0
+    assert load({"link": {"kind": "cia402", "master_id": 18}, "bus": {"node_id": 3}})
+
+
+def test_receive_filters_follow_the_profile() -> None:
+    cia = load({"link": {"kind": "cia402"}, "bus": {"node_id": 5}})
+    # SYNC and RPDO (another master's), EMCY, both TPDOs, SDO replies, the drive's heartbeat.
+    assert receive_ids(link_frames(cia)) == [0x080, 0x085, 0x185, 0x205, 0x285, 0x585, 0x705]
+    od = load({"link": {"kind": "odrive"}, "bus": {"node_id": 5}})
+    assert receive_ids(link_frames(od)) == [5 << 5 | 0x01, 5 << 5 | 0x09]
+
+
+def test_bus_load_counts_the_profile_frames_and_our_telemetry() -> None:
+    cia = load({"link": {"kind": "cia402"}, "loop": {"rate_hz": 1000.0}})
+    # Per cycle: SYNC 0 bytes (55 bits worst case), RPDO1 4 (95), TPDO1 6 (115), TPDO2 6 (115);
+    # 10 Hz each our ControllerStatus and both telemetry frames, 8 bytes (135), and the two
+    # CANopen heartbeats, 1 byte (65), at 10 Hz.
+    assert bus_load_pct(cia) == pytest.approx((380 * 1000 + 3 * 135 * 10 + 2 * 65 * 10) / 1e4)
+    od = load({"link": {"kind": "odrive"}, "loop": {"rate_hz": 1000.0}})
+    # Set_Input_Torque per cycle and the estimates every 1 ms, 8 bytes; heartbeat at 10 Hz.
+    assert bus_load_pct(od) == pytest.approx((2 * 135 * 1000 + 135 * 10 + 3 * 135 * 10) / 1e4)
+
+
+def test_the_daemon_builds_the_chosen_link() -> None:
+    cia = load({"link": {"kind": "cia402"}})
+    assert isinstance(make_link(cia.link, None, {1: 4096}, 1e-3, 10.0, clock=lambda: 0.0),
+                      Cia402Link)
+    od = load({"link": {"kind": "odrive"}})
+    assert isinstance(make_link(od.link, None, {1: 4096}, 1e-3, 10.0, clock=lambda: 0.0),
+                      ODriveLink)

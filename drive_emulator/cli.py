@@ -17,9 +17,10 @@ from typing import Any
 import yaml
 
 from drive_emulator.bank import DriveBank
-from drive_emulator.config import EmulatorConfig, drives_of
+from drive_emulator.config import PROFILES, DriveProfile, EmulatorConfig, check_nodes, drives_of
 from drive_emulator.faults import FaultConfig
 from drive_emulator.node import DriveNode
+from drive_emulator.profiles import serve_profile
 from sarcd import config, rt
 from sarcd.bus import BusOpenError, open_bus
 from sarcd.cli.common import (
@@ -41,7 +42,11 @@ def parser() -> Parser:
                epilog="example: drive-emulator --iface vcan0 --config config/emulator.yaml")
     p.add_argument("--iface", metavar="CHANNEL", help="bus channel (bus.channel)")
     p.add_argument("--interface", help="python-can interface (bus.interface)")
-    p.add_argument("--node-id", type=int, metavar="N", help="axis node id 0..15")
+    p.add_argument("--profile", choices=tuple(PROFILES),
+                   help="what the drives speak (profile.kind; another kind than the config's "
+                        "takes that kind's defaults); default native")
+    p.add_argument("--node-id", type=int, metavar="N",
+                   help="axis node id (native 0..15, cia402 1..127, odrive 0..63)")
     p.add_argument("--nodes", type=lambda v: tuple(int(c) for c in v.split(",")),
                    metavar="N[,N...]", help="emulate these drives in one process, each its own "
                    "plant, watchdog and faults (its axes: entry in --config, else the top "
@@ -79,7 +84,13 @@ def main(argv: list[str] | None = None) -> int:
         cfg = replace(cfg, bus=config.override(cfg.bus, "command line", channel=args.iface,
                                                interface=args.interface, node_id=args.node_id),
                       realtime=realtime_from_flags(cfg.realtime, args))
+        if args.profile is not None and args.profile != cfg.profile.kind:
+            cfg = replace(cfg, profile=DriveProfile(args.profile, PROFILES[args.profile]()))
         inject = parse_inject(args.inject)  # flags apply to every emulated drive
+        if inject and cfg.profile.kind != "native":
+            raise ConfigError("--inject", "", "fault injection is the native profile's")
+        check_nodes(cfg.profile.kind, args.nodes or (cfg.bus.node_id,), "command line",
+                    "--nodes" if args.nodes else "--node-id")
         drives = [replace(d, plant=config.override(d.plant, "command line",
                                                    rate_hz=args.plant_rate),
                           faults=config.override(d.faults, "--inject", **inject))
@@ -102,6 +113,16 @@ def main(argv: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
+    if cfg.profile.kind != "native":
+        rt.apply(cfg.realtime)
+        try:
+            per_node = serve_profile(bus, cfg, drives, lambda: bool(stopping), args.duration)
+        finally:
+            bus.shutdown()
+        if args.json:
+            sys.stdout.write(json.dumps({"profile": cfg.profile.kind, "nodes": per_node,
+                                         "cpu_s": time.process_time()}) + "\n")
+        return EXIT_OK
     nodes = [DriveNode(bus, d) for d in drives]
     for node in nodes:
         if node.inject.active:

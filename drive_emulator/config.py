@@ -5,11 +5,14 @@ from __future__ import annotations
 from dataclasses import dataclass, fields, replace
 from typing import Any
 
+from drive_emulator.cia402 import Cia402Config
 from drive_emulator.faults import FaultConfig
+from drive_emulator.odrive import ODriveConfig
 from sarcd.config import BusConfig
+from sarcd.link.profiles import NODE_RANGE
 from sarcd.plant.plant import PlantParams
 from sarcd.rt import RealtimeConfig
-from sarcd.schema import ConfigError, option
+from sarcd.schema import ConfigError, Tagged, option
 
 
 @dataclass(frozen=True)
@@ -35,7 +38,39 @@ class EmulatedAxis(DriveSections):
     """One entry of ``axes:``: a drive of its own; a section it does not give is the top
     level's (whole sections, not key by key)."""
 
-    node_id: int = option(1, ge=0, le=15, doc="the drive's node id")
+    node_id: int = option(1, ge=0, le=127, doc="the drive's node id, in the profile's range")
+
+
+@dataclass(frozen=True)
+class NativeDrive:
+    """The native profile's drive is the top-level ``drive:`` and ``faults:`` sections."""
+
+
+@dataclass(frozen=True)
+class EmulatedODrive(ODriveConfig):
+    """An ODrive axis; its plant is the top-level ``plant:``."""
+
+    encoder_ms: float = option(1.0, unit="ms", ge=0.0, le=60_000.0,
+                               doc="axis.config.can.encoder_msg_rate_ms, sarcd's odrive link "
+                                   "default; 0 = off (RTR only)")
+
+
+class DriveProfile(Tagged):
+    pass
+
+
+PROFILES: dict[str, type] = {"native": NativeDrive, "cia402": Cia402Config,
+                             "odrive": EmulatedODrive}
+NATIVE = DriveProfile("native", NativeDrive())
+
+
+def check_nodes(profile: str, nodes: tuple[int, ...], source: str, key: str) -> None:
+    """Every node within what the profile can address."""
+    lo, hi = NODE_RANGE[profile]
+    for n in nodes:
+        if not lo <= n <= hi:
+            raise ConfigError(source, key, f"node {n} is outside {lo}..{hi}, the {profile} "
+                                            "profile's node ids")
 
 
 INHERITED = tuple(f.name for f in fields(DriveSections))
@@ -45,6 +80,9 @@ INHERITED = tuple(f.name for f in fields(DriveSections))
 class EmulatorConfig(DriveSections):
     bus: BusConfig = option(BusConfig(), doc="CAN bus")
     realtime: RealtimeConfig = option(RealtimeConfig(), doc="scheduling, memory locking")
+    profile: DriveProfile = option(NATIVE, kinds=PROFILES,
+                                   doc="what the drives speak (kind: native, cia402 or odrive) "
+                                       "and that drive's own parameters")
     axes: tuple[EmulatedAxis, ...] = option(
         (), doc="several drives in one process, one entry each (node_id, plant, drive, faults); "
                 "empty = one drive, node bus.node_id, from the top-level sections")
@@ -59,6 +97,15 @@ class EmulatorConfig(DriveSections):
             if isinstance(entry, dict) and "node_id" not in entry:
                 raise ConfigError(source, f"axes[{n}].node_id", "required key is missing")
         return {**data, "axes": [{**base, **e} if isinstance(e, dict) else e for e in entries]}
+
+    def __post_init__(self) -> None:
+        if self.profile.kind == "odrive" and self.profile.params.plant != PlantParams():
+            raise ConfigError("", "profile.plant", "the plant is the top-level plant: section")
+        if self.axes:
+            for n, a in enumerate(self.axes):
+                check_nodes(self.profile.kind, (a.node_id,), "", f"axes[{n}].node_id")
+        else:
+            check_nodes(self.profile.kind, (self.bus.node_id,), "", "bus.node_id")
 
 
 def drives_of(cfg: EmulatorConfig, nodes: tuple[int, ...] | None = None) -> list[EmulatorConfig]:

@@ -23,7 +23,8 @@ class ConfigError(ValueError):
 
     def __init__(self, source: str, key: str, reason: str) -> None:
         self.source, self.key, self.reason = source, key, reason
-        where = f"{source}: {key}" if key else source
+        # A cross-field check raised outside build() (dataclasses.replace) knows no source.
+        where = f"{source}: {key}" if key and source else key or source
         super().__init__(f"{where}: {reason}")
 
 

@@ -4,10 +4,13 @@ telemetry frames kept clear of the profile's IDs."""
 
 from __future__ import annotations
 
+import json
 from typing import Any
 
 import pytest
 
+from drive_emulator import cli as emulator
+from drive_emulator.config import EmulatorConfig
 from sarcd import config
 from sarcd.daemon.settings import DaemonConfig, bus_load_pct, link_frames
 from sarcd.link.base import receive_ids
@@ -15,6 +18,7 @@ from sarcd.link.cia402 import Cia402Link
 from sarcd.link.odrive import ODriveLink
 from sarcd.link.profiles import make_link
 from sarcd.schema import ConfigError
+from tests.harness import new_channel
 
 
 def load(data: dict[str, Any]) -> DaemonConfig:
@@ -83,3 +87,32 @@ def test_the_daemon_builds_the_chosen_link() -> None:
     od = load({"link": {"kind": "odrive"}})
     assert isinstance(make_link(od.link, None, {1: 4096}, 1e-3, 10.0, clock=lambda: 0.0),
                       ODriveLink)
+
+
+def test_emulator_profile_and_its_node_range(capsys: pytest.CaptureFixture[str]) -> None:
+    emu = config.from_dict(EmulatorConfig, {"profile": {"kind": "odrive", "heartbeat_ms": 20}},
+                           "emulator.yaml")
+    # The ODrive's encoder stream defaults to sarcd's odrive link's 1 ms, its plant is plant:.
+    assert (emu.profile.params.encoder_ms, emu.profile.params.heartbeat_ms) == (1.0, 20.0)
+    with pytest.raises(ConfigError, match=r"emulator.yaml: axes\[0\].node_id: node 0 is "
+                                          "outside 1..127, the cia402"):
+        config.from_dict(EmulatorConfig, {"profile": {"kind": "cia402"},
+                                          "axes": [{"node_id": 0}]}, "emulator.yaml")
+    assert emulator.main(["--interface", "virtual", "--profile", "cia402", "--nodes",
+                          "1,200"]) == 2
+    assert "--nodes: node 200 is outside 1..127" in capsys.readouterr().err
+    assert emulator.main(["--interface", "virtual", "--profile", "odrive",
+                          "--inject", "fault_at_s=1"]) == 2
+
+
+@pytest.mark.parametrize("profile", ["cia402", "odrive"])
+def test_emulator_serves_the_profile_and_reports_by_node(
+        profile: str, capsys: pytest.CaptureFixture[str]) -> None:
+    assert emulator.main(["--interface", "virtual", "--iface", new_channel(), "--profile",
+                          profile, "--nodes", "3,4", "--duration", "0.3", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["profile"] == profile and sorted(out["nodes"]) == ["3", "4"]
+    if profile == "odrive":  # streaming on their own clock, with no host on the bus
+        assert all(n["frames"]["tx_Get_Encoder_Estimates"] > 0 for n in out["nodes"].values())
+    else:  # booted and waiting for a master
+        assert {n["state"] for n in out["nodes"].values()} == {"SWITCH ON DISABLED"}

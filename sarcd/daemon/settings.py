@@ -103,7 +103,7 @@ def axes_of(cfg: DaemonConfig) -> tuple[AxisConfig, ...]:
 
 def link_only_frames(cfg: DaemonConfig, proto: Protocol | None = None) -> list[FrameSpec]:
     """What the chosen profile's link and drives put on the bus."""
-    return profile_frames(cfg.link, [a.node_id for a in axes_of(cfg)], 1.0 / cfg.loop.rate_hz,
+    return profile_frames(cfg.link, [a.node_id for a in axes_of(cfg)], cfg.loop.rate_hz,
                           cfg.loop.status_rate_hz, proto)
 
 

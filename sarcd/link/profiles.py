@@ -48,11 +48,11 @@ def make_link(spec: LinkSpec, bus: can.BusABC | None, counts_per_rev: Mapping[in
                       status_rate_hz=status_rate_hz, warn=warn)  # type: ignore[arg-type]
 
 
-def profile_frames(spec: LinkSpec, nodes: list[int], period: float, status_rate_hz: float,
+def profile_frames(spec: LinkSpec, nodes: list[int], rate_hz: float, status_rate_hz: float,
                    proto: Protocol | None = None) -> list[FrameSpec]:
-    """What the chosen link and its drives put on the bus."""
+    """What the chosen link and its drives put on the bus at ``rate_hz``."""
     if spec.kind == "native":
         return native_frames(proto or Protocol(), nodes, status_rate_hz)
-    link = make_link(spec, None, dict.fromkeys(nodes, 1), period, status_rate_hz,
+    link = make_link(spec, None, dict.fromkeys(nodes, 1), 1.0 / rate_hz, status_rate_hz,
                      clock=lambda: 0.0)
     return link.frames()

@@ -76,6 +76,7 @@ class Daemon:
         self.state = STARTING
         self.fault: str | None = None
         self.fault_node: int | None = None  # the axis that tripped; None: the whole bus
+        self.fault_detail: str | None = None  # what the link or the axis said of it
         self.on_state = on_state
         self.on_healthy_cycle = on_healthy_cycle
         self.reload = reload
@@ -148,7 +149,7 @@ class Daemon:
         """Every axis to zero current and disabled, now; the run ends."""
         if self.state == FAULT:
             return
-        self.fault, self.fault_node = kind, node
+        self.fault, self.fault_node, self.fault_detail = kind, node, detail
         self.faults[kind] += 1
         for axis in self.axes:
             if axis.node == node:
@@ -292,7 +293,8 @@ class Daemon:
             "faults": dict(self.faults), "bad_frames": dict(bad),
             "send_errors": self.link.send_errors + self.telemetry.send_errors,
             "state": STATE_NAMES[self.state],
-            "fault": self.fault, "fault_node": self.fault_node, "rate_hz": self.cfg.loop.rate_hz,
+            "fault": self.fault, "fault_node": self.fault_node,
+            "fault_detail": self.fault_detail, "rate_hz": self.cfg.loop.rate_hz,
             "drive_status": self.link.drive_status.get(self.axes[0].node, {})
             if len(self.axes) == 1 else {str(n): v for n, v in self.link.drive_status.items()},
             "realtime": self.realtime, "cpu_s": time.process_time(),

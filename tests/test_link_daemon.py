@@ -1,0 +1,172 @@
+"""The real daemon over the cia402 and odrive profiles, in one process on a python-can virtual
+bus: sarcd's Daemon on the main thread, the emulated drive serving in a thread.
+
+500 Hz: the two share one GIL on a loaded 2-core machine, so this proves behaviour (bring-up,
+tracking, the fault path), not timing; timing is measured in bench/ and in the two-process
+tests. Tracking is judged on the rows clear of stalls (tests.harness.settled_rms).
+"""
+
+from __future__ import annotations
+
+import struct
+import threading
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import replace
+
+import can
+import pytest
+
+from drive_emulator.cia402 import Cia402Config, Cia402Drive, serve
+from drive_emulator.odrive import ODriveConfig, serving
+from drive_emulator.odrive_state import DRV_FAULT
+from sarcd import sim
+from sarcd.daemon import Daemon, DaemonConfig
+from sarcd.link.cia402 import CW_ENABLE_OPERATION, CW_QUICK_STOP, SW_FAULT, Cia402LinkConfig
+from sarcd.link.odrive import IDLE, ODriveLinkConfig
+from sarcd.link.profiles import LinkSpec
+from sarcd.metrics import summary as record_summary
+from sarcd.odrive_protocol import odrive_protocol
+from tests.harness import STALL_S, daemon_config, new_channel, settled_rms
+
+RATE, DURATION = 500.0, 4.0
+NODE = {"cia402": 2, "odrive": 3}
+# Link and drive agree on the ODrive's streams: estimates every cycle, heartbeats at 20 ms.
+ODRIVE_LINK = ODriveLinkConfig(encoder_ms=1e3 / RATE, heartbeat_ms=20.0)
+ODRIVE = ODriveConfig(encoder_ms=1e3 / RATE, heartbeat_ms=20.0)
+# Bring-up and the drive's SYNC watchdog ride through this VM's stalls (tests.harness.STALL_S).
+CIA402_LINK = Cia402LinkConfig(sdo_timeout=1.0, state_timeout=2.0)
+CIA402 = Cia402Config(sync_timeout_ms=STALL_S * 1e3)
+
+
+def profile_config(profile: str) -> DaemonConfig:
+    cfg = daemon_config(RATE)
+    params = CIA402_LINK if profile == "cia402" else ODRIVE_LINK
+    return replace(cfg, link=LinkSpec(profile, params),
+                   bus=replace(cfg.bus, node_id=NODE[profile]))
+
+
+@contextmanager
+def drive_side(profile: str, channel: str) -> Iterator[Callable[[], None]]:
+    """The emulated drive serving ``channel``; yields what injects its fault."""
+    if profile == "odrive":
+        with serving(lambda: can.Bus(interface="virtual", channel=channel), [NODE[profile]],
+                     ODRIVE) as axes:
+            yield lambda: axes[NODE[profile]].inject_error(DRV_FAULT)
+        return
+    bus = can.Bus(interface="virtual", channel=channel)
+    drive = Cia402Drive(bus, NODE[profile], CIA402)
+    stop = threading.Event()
+    th = threading.Thread(target=serve, args=(bus, [drive], stop.is_set), daemon=True)
+    th.start()
+    try:
+        yield lambda: drive.inject_fault(0x2310)  # EMCY: continuous over-current
+    finally:
+        stop.set()
+        th.join(timeout=5)
+        bus.shutdown()
+
+
+def run_daemon(profile: str, channel: str, on_running: Callable[[], None] | None = None,
+               ) -> tuple[int, Daemon]:
+    bus = can.Bus(interface="virtual", channel=channel)
+
+    def on_state(_state: int, name: str) -> None:
+        if name == "Running" and on_running is not None:
+            threading.Timer(1.0, on_running).start()
+
+    try:
+        d = Daemon(bus, profile_config(profile), on_state=on_state, keep_all=True)
+        return d.run(duration=DURATION), d
+    finally:
+        bus.shutdown()
+
+
+def sim_rms_half() -> float:
+    """sarc-sim on the paper's scenario sampled at the daemon's rate, same duration."""
+    scn = replace(sim.load_scenario("paper"), control_rate_hz=RATE, duration=DURATION)
+    res = sim.run(scn)
+    return record_summary(res["columns"], res["period"])["rms_error_half"]
+
+
+@pytest.mark.parametrize("profile", ["cia402", "odrive"])
+def test_the_daemon_brings_the_drive_up_and_tracks_like_the_simulation(profile: str) -> None:
+    ch = new_channel()
+    with drive_side(profile, ch):
+        rc, d = run_daemon(profile, ch)
+    s = d.summary()
+    assert rc == 0 and s["state"] == "Stopped" and s["faults"] == {}, s
+    assert s["cycles"] > 0 and s["missed_feedback"] <= s["cycles"] // 2, s
+    rms, share = settled_rms(d.recorder.columns(), 1 / RATE, since=DURATION / 2)
+    ref = sim_rms_half()
+    # Measured here on a loaded machine: cia402 about 1.3x sarc-sim (its RPDO acts one SYNC
+    # late, bench/cia402_delay.py), odrive about 1x; a drive sending no feedback or the wrong
+    # units is off by orders of magnitude. A run stalled so often that under a quarter of the
+    # window is clear cannot judge the law: the simulated-timeline tests do.
+    if share >= 0.25:
+        assert rms <= 3.0 * ref, (rms, ref, share)
+    assert s["final_estimates"]["J"] == pytest.approx(2.0, rel=0.3), s["final_estimates"]
+
+
+def cia402_commands(frames: list[can.Message], node: int) -> tuple[int, list[tuple[int, int]]]:
+    """Where the drive first reported its fault (an index into the RPDO1s), and every RPDO1
+    as (controlword, target torque)."""
+    rpdo, first_fault = [], None
+    for m in frames:
+        if m.arbitration_id == 0x200 + node:
+            rpdo.append(struct.unpack_from("<Hh", m.data))
+        elif m.arbitration_id == 0x180 + node and first_fault is None and \
+                struct.unpack_from("<H", m.data)[0] & SW_FAULT:
+            first_fault = len(rpdo)
+    assert first_fault is not None, "the drive never reported its fault"
+    return first_fault, rpdo
+
+
+def odrive_commands(frames: list[can.Message], node: int) -> tuple[int, list[tuple[int, int]]]:
+    """The same for an ODrive: (1 for a torque set-point or 0 for Set_Axis_State IDLE, the
+    torque) of every command, from the first heartbeat carrying the axis error."""
+    proto = odrive_protocol()
+    cmds, first_fault = [], None
+    for m in frames:
+        if proto.split(m.arbitration_id)[0] != node:  # sarcd's telemetry among them
+            continue
+        name, _, values = proto.decode_frame(m.arbitration_id, m.data, m.is_remote_frame)
+        if values is None:
+            continue
+        if name == "Set_Input_Torque":
+            cmds.append((CW_ENABLE_OPERATION, values["Input_Torque"]))
+        elif name == "Set_Axis_State":
+            cmds.append((int(values["Axis_Requested_State"]), 0.0))
+        elif name == "Heartbeat" and first_fault is None and values["Axis_Error"]:
+            first_fault = len(cmds)
+    assert first_fault is not None, "the drive never reported its fault"
+    return first_fault, cmds
+
+
+@pytest.mark.parametrize("profile", ["cia402", "odrive"])
+def test_a_drive_fault_stops_the_run_with_zero_torque_from_then_on(profile: str) -> None:
+    ch = new_channel()
+    spy = can.Bus(interface="virtual", channel=ch)
+    try:
+        with drive_side(profile, ch) as inject:
+            rc, d = run_daemon(profile, ch, on_running=inject)
+        frames = []
+        while (m := spy.recv(timeout=0)) is not None:
+            frames.append(m)
+    finally:
+        spy.shutdown()
+    s = d.summary()
+    assert rc == 1 and s["state"] == "Fault" and s["fault"] == "DriveFault", s
+    assert s["fault_node"] == NODE[profile]
+    assert ("EMCY 0x2310" if profile == "cia402" else "DRV_FAULT") in s["fault_detail"], s
+    node = NODE[profile]
+    at, cmds = (cia402_commands if profile == "cia402" else odrive_commands)(frames, node)
+    # Torque was commanded before the fault ...
+    assert any(cw == CW_ENABLE_OPERATION and torque != 0 for cw, torque in cmds[:at])
+    # ... and from the fault on (one command of a cycle that ran before the daemon read the
+    # report may follow it on a stalled machine) nothing but zero torque and the stop.
+    trip = next(i for i in range(at, len(cmds)) if cmds[i][1] == 0)
+    assert trip - at <= 1, cmds[at:trip + 1]
+    assert all(torque == 0 for _, torque in cmds[trip:]), cmds[trip:]
+    # Zero first, then the stop: CiA 402 quick stop, the ODrive to IDLE.
+    assert cmds[-1][0] == (CW_QUICK_STOP if profile == "cia402" else IDLE), cmds[trip:]

@@ -115,6 +115,10 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, stop)
     if cfg.profile.kind != "native":
         rt.apply(cfg.realtime)
+        log.info("node%s %s on %s %s, %s profile, plant at %s Hz",
+                 "s" if len(drives) > 1 else "", ", ".join(str(d.bus.node_id) for d in drives),
+                 cfg.bus.interface, cfg.bus.channel, cfg.profile.kind,
+                 ", ".join(f"{d.plant.rate_hz:g}" for d in drives))
         try:
             per_node = serve_profile(bus, cfg, drives, lambda: bool(stopping), args.duration)
         finally:

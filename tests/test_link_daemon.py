@@ -99,8 +99,9 @@ def test_the_daemon_brings_the_drive_up_and_tracks_like_the_simulation(profile: 
     assert s["cycles"] > 0 and s["missed_feedback"] <= s["cycles"] // 2, s
     rms, share = settled_rms(d.recorder.columns(), 1 / RATE, since=DURATION / 2)
     ref = sim_rms_half()
-    # Measured here on a loaded machine: cia402 about 1.3x sarc-sim (its RPDO acts one SYNC
-    # late, bench/cia402_delay.py), odrive about 1x; a drive sending no feedback or the wrong
+    # Measured here on a loaded machine: cia402 1.1x sarc-sim (its RPDO acts one SYNC late,
+    # bench/cia402_delay.py), odrive 1.8x (its estimates stream on the drive's own clock, up
+    # to a period old); a drive sending no feedback or the wrong
     # units is off by orders of magnitude. A run stalled so often that under a quarter of the
     # window is clear cannot judge the law: the simulated-timeline tests do.
     if share >= 0.25:

@@ -62,6 +62,28 @@ def scenario(name: str, bus: str, tmp_path: Path) -> dict:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
+@pytest.mark.netns
+@pytest.mark.skipif(not rig.can_netns(), reason="needs root and unshare for a private network "
+                    "namespace")
+@pytest.mark.parametrize("profile", ["cia402", "odrive"])
+def test_closed_loop_converges_over_the_profile(profile: str, tmp_path: Path) -> None:
+    r = scenario(f"converge_{profile}", "netns-udp", tmp_path)
+    s = r["summary"]
+    assert r["sarcd_rc"] == 0 and s["faults"] == {} and s["state"] == "Stopped", s
+    # The converge test's bound, on the same rows (sarc-sim: 2.4e-4 at 500 Hz; measured here
+    # on the settled rows of [4, 5] s: cia402 2.3e-4, odrive 9.3e-4, its estimates streamed on
+    # the drive's clock up to a period old).
+    rms, share = settled_rms(read_csv(r["record"]), 1 / 500.0, since=4.0)
+    if share >= 0.25:
+        assert rms < 2e-3, rms
+    assert s["final_estimates"]["J"] == pytest.approx(2.0, rel=0.2)
+    # The drive-emulator served the profile on node 1 and heard sarcd's commands.
+    node = r["emulator"]["nodes"]["1"]
+    assert r["emulator"]["profile"] == profile
+    sent = node["frames"].get("rpdo" if profile == "cia402" else "Set_Input_Torque", 0)
+    assert sent >= s["cycles"] // 2, node["frames"]
+
+
 @pytest.mark.parametrize("bus", BUSES)
 def test_closed_loop_converges(bus: str, tmp_path: Path) -> None:
     r = scenario("converge", bus, tmp_path)

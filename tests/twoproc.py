@@ -268,6 +268,34 @@ def several_axes(n: int, bus: rig.Bus, out: Path, rate: float, emu: list[str]) -
                         ["--config", str(out / "emulator-axes.yaml"), "--nodes", nodes])
 
 
+def converge_profile(profile: str, bus: rig.Bus, out: Path, rate: float, emu: list[str]) -> dict:
+    """The converge run over another drive profile: sarcd's ``link:`` and drive-emulator's
+    ``profile:`` over the given configs, the drive's stream and watchdogs matched to the rate
+    and to the configs' ride-through of this VM's stalls."""
+    sarcd = read_config(SARCD_EXTRA)
+    drive = read_config(emu)
+    if profile == "cia402":
+        sarcd["link"] = {"kind": "cia402", "sdo_timeout": 1.0, "state_timeout": 2.0}
+        drive["profile"] = {"kind": "cia402", "sync_timeout_ms":
+                            drive.get("drive", {}).get("watchdog_ms", 50.0)}
+    else:
+        sarcd["link"] = {"kind": "odrive", "encoder_ms": 1e3 / rate, "heartbeat_ms": 20.0}
+        drive["profile"] = {"kind": "odrive", "encoder_ms": 1e3 / rate, "heartbeat_ms": 20.0}
+    (out / f"sarcd-{profile}.yaml").write_text(yaml.safe_dump(sarcd))
+    (out / f"emulator-{profile}.yaml").write_text(yaml.safe_dump(drive))
+    return rig.run_pair(bus, out, 5.0, ["--rate", str(rate), "--config",
+                                        str(out / f"sarcd-{profile}.yaml")],
+                        ["--config", str(out / f"emulator-{profile}.yaml")])
+
+
+def converge_cia402(bus: rig.Bus, out: Path, rate: float, emu: list[str]) -> dict:
+    return converge_profile("cia402", bus, out, rate, emu)
+
+
+def converge_odrive(bus: rig.Bus, out: Path, rate: float, emu: list[str]) -> dict:
+    return converge_profile("odrive", bus, out, rate, emu)
+
+
 def read_config(args: list[str]) -> dict:
     """The YAML of a ``--config FILE`` among these arguments, or an empty mapping."""
     if "--config" not in args:
@@ -275,7 +303,8 @@ def read_config(args: list[str]) -> dict:
     return yaml.safe_load(Path(args[args.index("--config") + 1]).read_text()) or {}
 
 
-SCENARIOS = {"converge": converge, "two_axes": two_axes, "four_axes": four_axes,
+SCENARIOS = {"converge": converge, "converge_cia402": converge_cia402,
+             "converge_odrive": converge_odrive, "two_axes": two_axes, "four_axes": four_axes,
              "watchdog_on_sigkill": watchdog_on_sigkill,
              "silent_drive": silent_drive, "bad_frames": bad_frames,
              "candump_capture": candump_capture, "notify": notify, "top_json": top_json}

@@ -37,6 +37,8 @@ def parser() -> Parser:
     p.add_argument("--no-plot", action="store_true", help="skip the figures")
     p.add_argument("--sarcd-config", metavar="FILE", help="sarcd.yaml for the daemon "
                    "(--rate and the real-time flags still win)")
+    p.add_argument("--emulator-config", metavar="FILE", help="emulator.yaml for the drive "
+                   "(its profile: must match sarcd's link:)")
     p.add_argument("--no-record", action="store_true",
                    help="no record.csv (and no figures): sarcd keeps only its bounded history, "
                         "as a service does; for long soaks")
@@ -79,9 +81,11 @@ def main(argv: list[str] | None = None) -> int:
             ([], [])
         cfg_args = ["--config", str(Path(args.sarcd_config).resolve())] if args.sarcd_config \
             else []
+        emu_args = ["--config", str(Path(args.emulator_config).resolve())] \
+            if args.emulator_config else []
         result = rig.run_pair(bus, out, args.duration,
                               [*cfg_args, "--rate", str(args.rate), *rt_args, *pin[0]],
-                              [*rt_args, *pin[1]],
+                              [*emu_args, *rt_args, *pin[1]],
                               record=not args.no_record)
     except rig.RigError as exc:
         log.error("%s", exc)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, fields
 from typing import Any
 
@@ -101,16 +102,22 @@ def axes_of(cfg: DaemonConfig) -> tuple[AxisConfig, ...]:
     return (AxisConfig(node_id=cfg.bus.node_id, **{k: getattr(cfg, k) for k in INHERITED}),)
 
 
+@functools.cache
+def _dbc() -> Protocol:
+    # Parsed once: every DaemonConfig checks its IDs, and replace() builds many.
+    return Protocol()
+
+
 def link_only_frames(cfg: DaemonConfig, proto: Protocol | None = None) -> list[FrameSpec]:
     """What the chosen profile's link and drives put on the bus."""
     return profile_frames(cfg.link, [a.node_id for a in axes_of(cfg)], cfg.loop.rate_hz,
-                          cfg.loop.status_rate_hz, proto)
+                          cfg.loop.status_rate_hz, proto or _dbc())
 
 
 def own_frames(cfg: DaemonConfig, proto: Protocol | None = None) -> list[FrameSpec]:
     """The daemon's own telemetry frames; ControllerStatus too where the link has no frame of
     its own for it (every profile but native)."""
-    return telemetry_frames(proto or Protocol(), [a.node_id for a in axes_of(cfg)],
+    return telemetry_frames(proto or _dbc(), [a.node_id for a in axes_of(cfg)],
                             cfg.loop.status_rate_hz, with_status=cfg.link.kind != "native")
 
 

@@ -3,6 +3,7 @@ parameters, its node-id range, and the link the daemon builds for it."""
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
@@ -53,6 +54,13 @@ def profile_frames(spec: LinkSpec, nodes: list[int], rate_hz: float, status_rate
     """What the chosen link and its drives put on the bus at ``rate_hz``."""
     if spec.kind == "native":
         return native_frames(proto or Protocol(), nodes, status_rate_hz)
+    return list(_link_frames(spec, tuple(nodes), rate_hz, status_rate_hz))
+
+
+@functools.lru_cache(maxsize=64)
+def _link_frames(spec: LinkSpec, nodes: tuple[int, ...], rate_hz: float,
+                 status_rate_hz: float) -> tuple[FrameSpec, ...]:
+    # Cached: building a CiA 402 link reads the EDS, and every DaemonConfig checks its IDs.
     link = make_link(spec, None, dict.fromkeys(nodes, 1), 1.0 / rate_hz, status_rate_hz,
                      clock=lambda: 0.0)
-    return link.frames()
+    return tuple(link.frames())

@@ -171,3 +171,19 @@ def test_a_drive_fault_stops_the_run_with_zero_torque_from_then_on(profile: str)
     assert all(torque == 0 for _, torque in cmds[trip:]), cmds[trip:]
     # Zero first, then the stop: CiA 402 quick stop, the ODrive to IDLE.
     assert cmds[-1][0] == (CW_QUICK_STOP if profile == "cia402" else IDLE), cmds[trip:]
+
+
+@pytest.mark.parametrize(("profile", "kind"), [("cia402", "NoBootUp"), ("odrive", "BringUp")])
+def test_no_drive_is_a_bring_up_fault_named_in_the_summary(profile: str, kind: str) -> None:
+    cfg = profile_config(profile)
+    cfg = replace(cfg, loop=replace(cfg.loop, startup_timeout_s=0.5))
+    bus = can.Bus(interface="virtual", channel=new_channel())
+    try:
+        d = Daemon(bus, cfg)
+        rc = d.run(duration=1.0)
+    finally:
+        bus.shutdown()
+    s = d.summary()
+    assert rc == 1 and s["state"] == "Fault" and s["cycles"] == 0, s
+    assert s["fault"] == kind and s["fault_node"] == NODE[profile], s
+    assert isinstance(s["fault_detail"], str) and s["fault_detail"], s  # the link's words

@@ -18,6 +18,7 @@ import subprocess
 import sys
 import time
 from contextlib import suppress
+from dataclasses import fields
 from pathlib import Path
 
 import can
@@ -26,6 +27,7 @@ import yaml
 from sarcd import rig
 from sarcd.bus import open_bus
 from sarcd.config import BusConfig
+from sarcd.plant.plant import PlantParams
 from sarcd.protocol import Protocol
 
 # sarcd options every scenario passes (set from --sarcd-config).
@@ -230,9 +232,11 @@ AXES_DURATION = 5.0
 def plant_rate(n: int, configured: float) -> float:
     """Each of n plants in one emulator process integrates at 1/n of the configured rate, so
     the process does the work of one drive: four plants at 20 kHz each did not keep real time
-    on this 2-core VM beside sarcd, nor two at 1 kHz in the emulated vcan guest. The tests'
-    simulator runs use the same rate."""
-    return configured / n
+    on this 2-core VM beside sarcd. Never below the schema's floor (1 kHz): the vcan guest's
+    1 kHz plants stay at 1 kHz, and the emulator there lags now and then (the run rides
+    through its misses). The tests' simulator runs use the same rate."""
+    floor = next(f for f in fields(PlantParams) if f.name == "rate_hz").metadata["ge"]
+    return max(floor, configured / n)
 
 
 def two_axes(bus: rig.Bus, out: Path, rate: float, emu: list[str]) -> dict:

@@ -27,7 +27,8 @@ from sarcd.link.odrive import IDLE, ODriveLinkConfig
 from sarcd.link.profiles import LinkSpec
 from sarcd.metrics import summary as record_summary
 from sarcd.odrive_protocol import odrive_protocol
-from tests.harness import STALL_S, daemon_config, new_channel, settled_rms
+from sarcd.states import ControllerState
+from tests.harness import PROTO, STALL_S, daemon_config, new_channel, settled_rms
 
 RATE, DURATION = 500.0, 4.0
 NODE = {"cia402": 2, "odrive": 3}
@@ -82,6 +83,19 @@ def run_daemon(profile: str, channel: str, on_running: Callable[[], None] | None
         bus.shutdown()
 
 
+def own_telemetry(tap: can.BusABC, node: int) -> dict[str, list[dict[str, float]]]:
+    """Every frame of sarcd's own DBC with this node id, decoded, by message name."""
+    out: dict[str, list[dict[str, float]]] = {}
+    while (m := tap.recv(timeout=0)) is not None:
+        try:
+            name, n, values = PROTO.decode(m.arbitration_id, bytes(m.data))
+        except ValueError:
+            continue
+        if n == node and name.startswith("Controller"):
+            out.setdefault(name, []).append(values)
+    return out
+
+
 def sim_rms_half() -> float:
     """sarc-sim on the paper's scenario sampled at the daemon's rate, same duration."""
     scn = replace(sim.load_scenario("paper"), control_rate_hz=RATE, duration=DURATION)
@@ -92,9 +106,18 @@ def sim_rms_half() -> float:
 @pytest.mark.parametrize("profile", ["cia402", "odrive"])
 def test_the_daemon_brings_the_drive_up_and_tracks_like_the_simulation(profile: str) -> None:
     ch = new_channel()
+    tap = can.Bus(interface="virtual", channel=ch)
     with drive_side(profile, ch):
         rc, d = run_daemon(profile, ch)
     s = d.summary()
+    telemetry = own_telemetry(tap, NODE[profile])
+    tap.shutdown()
+    # sarcd's own telemetry (what sarcdump --top reads) goes out in every profile, on the
+    # axis's node: state, and a last-period RMS error of the tracking the summary reports.
+    assert {"ControllerStatus", "ControllerTelemetry", "ControllerEffort"} <= set(telemetry)
+    assert telemetry["ControllerStatus"][-1]["State"] == ControllerState.Stopped
+    running = [v for v in telemetry["ControllerTelemetry"] if v["ErrorRms"] > 0]
+    assert running and max(v["ErrorRms"] for v in running[-5:]) < 10 * s["rms_error_half"]
     assert rc == 0 and s["state"] == "Stopped" and s["faults"] == {}, s
     assert s["cycles"] > 0 and s["missed_feedback"] <= s["cycles"] // 2, s
     rms, share = settled_rms(d.recorder.columns(), 1 / RATE, since=DURATION / 2)

@@ -177,10 +177,14 @@ def test_axes_on_one_bus_each_track_like_their_own_simulation(bus: str, n: int,
         # a busy machine left enough of them (the simulated-timeline tests judge always).
         got, share = settled_rms(cols, 1 / rate, since=cols["t"][-1] / 2)
         ref = sim_rms_half(int(node), rate, bus, n)
-        # On the host 1.5x of the axis's own simulation; the guest's 2 ms latency at 50 Hz
-        # adds a delay the simulator lacks (module doc), as for one axis.
+        # On the host 1.5x of the axis's own simulation. In the guest the 2 ms latency at 50 Hz
+        # adds a delay the simulator lacks (module doc), and one emulator integrating two
+        # 1 kHz plants under TCG lags real time: with a CPU hog on the host, 82 of 166 cycles
+        # overran and axis 1 tracked at 4.7e-3 rad on its settled rows. There the test asks for
+        # convergence, not its figure: under 1e-2, where PD is at 0.13 and an axis on another
+        # axis's reference or motor is 0.1 rad off.
         if share >= 0.25:
-            assert got <= (1.5 * ref if bus == "netns-udp" else 4e-3), (node, got, ref, share)
+            assert got <= (1.5 * ref if bus == "netns-udp" else 1e-2), (node, got, ref, share)
 
 
 @pytest.mark.vcan

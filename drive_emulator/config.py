@@ -8,6 +8,7 @@ from typing import Any
 from drive_emulator.cia402 import Cia402Config
 from drive_emulator.faults import FaultConfig
 from drive_emulator.odrive import ODriveConfig
+from sarcd import config
 from sarcd.config import BusConfig
 from sarcd.link.profiles import NODE_RANGE
 from sarcd.plant.plant import PlantParams
@@ -89,14 +90,7 @@ class EmulatorConfig(DriveSections):
 
     @staticmethod
     def expand(data: dict[str, Any], source: str) -> dict[str, Any]:
-        entries = data.get("axes")
-        if not isinstance(entries, list):
-            return data
-        base = {k: data[k] for k in INHERITED if k in data}
-        for n, entry in enumerate(entries):
-            if isinstance(entry, dict) and "node_id" not in entry:
-                raise ConfigError(source, f"axes[{n}].node_id", "required key is missing")
-        return {**data, "axes": [{**base, **e} if isinstance(e, dict) else e for e in entries]}
+        return config.expand_axes(data, source, INHERITED)
 
     def __post_init__(self) -> None:
         if self.profile.kind == "odrive" and self.profile.params.plant != PlantParams():

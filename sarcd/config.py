@@ -33,6 +33,19 @@ class LawConfig:
                                                    doc="reference")
 
 
+def expand_axes(data: dict[str, Any], source: str, inherited: tuple[str, ...]) -> dict[str, Any]:
+    """Each ``axes:`` entry over the top-level keys in ``inherited`` that it does not give;
+    sarcd.yaml and emulator.yaml share the rule."""
+    entries = data.get("axes")
+    if not isinstance(entries, list):
+        return data
+    base = {k: data[k] for k in inherited if k in data}
+    for n, entry in enumerate(entries):
+        if isinstance(entry, dict) and "node_id" not in entry:
+            raise ConfigError(source, f"axes[{n}].node_id", "required key is missing")
+    return {**data, "axes": [{**base, **e} if isinstance(e, dict) else e for e in entries]}
+
+
 def read_yaml(path: str | Path) -> Any:
     source = str(path)
     try:

@@ -63,14 +63,7 @@ class DaemonConfig(DriveLimits, config.LawConfig):
     @staticmethod
     def expand(data: dict[str, Any], source: str) -> dict[str, Any]:
         """Each ``axes:`` entry over the top-level keys it does not give."""
-        entries = data.get("axes")
-        if not isinstance(entries, list):
-            return data
-        base = {k: data[k] for k in INHERITED if k in data}
-        for n, entry in enumerate(entries):
-            if isinstance(entry, dict) and "node_id" not in entry:
-                raise ConfigError(source, f"axes[{n}].node_id", "required key is missing")
-        return {**data, "axes": [{**base, **e} if isinstance(e, dict) else e for e in entries]}
+        return config.expand_axes(data, source, INHERITED)
 
     def __post_init__(self) -> None:
         nodes = [a.node_id for a in self.axes]

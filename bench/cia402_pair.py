@@ -1,5 +1,5 @@
-"""The paper's scenario over the `cia402` profile: two processes, udp_multicast in a private
-network namespace, until the daemon is wired to the link (issue 13's seam).
+"""The paper's scenario over the `cia402` link alone (no daemon): two processes, udp_multicast in
+a private network namespace. bench/profiles.py runs the same through sarcd itself.
 
     sudo python bench/cia402_pair.py [--rate 1000] [--duration 10] [--nodes 1] [--json FILE]
         [--plant-rate HZ] [--interface socketcan --channel vcan0]

@@ -4,7 +4,7 @@
                                 [--bus netns-udp|vcan] [--plant-rate HZ] [--rt-priority N]
                                 [--json bench/results/odrive-link.json]
 
-Until the daemon takes the ``odrive`` profile (issue 13's link seam), the host side is a plain
+The link alone, without the daemon (bench/profiles.py runs sarcd itself): the host side is a plain
 loop on absolute deadlines over ``sarcd.link.odrive.ODriveLink``: start_cycle -> collect (until
 0.7 of the period) -> SARC step -> Set_Input_Torque, the command held on a miss, an overrun
 skipping its slots. The drive is ``drive_emulator.odrive.ODriveAxis`` in its own process,

@@ -272,24 +272,51 @@ def several_axes(n: int, bus: rig.Bus, out: Path, rate: float, emu: list[str]) -
                         ["--config", str(out / "emulator-axes.yaml"), "--nodes", nodes])
 
 
-def converge_profile(profile: str, bus: rig.Bus, out: Path, rate: float, emu: list[str]) -> dict:
+def converge_profile(profile: str, bus: rig.Bus, out: Path, rate: float, emu: list[str],
+                     sampling: str = "streamed") -> dict:
     """The converge run over another drive profile: sarcd's ``link:`` and drive-emulator's
     ``profile:`` over the given configs, the drive's stream and watchdogs matched to the rate
-    and to the configs' ride-through of this VM's stalls."""
+    and to the configs' ride-through of this VM's stalls. On vcan (the guest) the run is
+    captured by can-utils' ``candump -L``: ``candump_log`` in the result."""
     sarcd = read_config(SARCD_EXTRA)
     drive = read_config(emu)
+    # The emulated guest stalls a process for 0.6 s at times (tests/test_odrive_vcan.py): its
+    # heartbeat watches get ten times the host's slack; the loop's own misses stay as
+    # configured (sarcd-guest.yaml).
+    slow = 10.0 if bus is rig.VCAN else 1.0
     if profile == "cia402":
-        sarcd["link"] = {"kind": "cia402", "sdo_timeout": 1.0, "state_timeout": 2.0}
+        sarcd["link"] = {"kind": "cia402", "sdo_timeout": min(1.0 * slow, 10.0),
+                         "state_timeout": min(2.0 * slow, 10.0),  # the schema's limits
+                         "consumer_ms": round(300 * slow)}
         drive["profile"] = {"kind": "cia402", "sync_timeout_ms":
-                            drive.get("drive", {}).get("watchdog_ms", 50.0)}
+                            drive.get("drive", {}).get("watchdog_ms", 50.0) * slow}
     else:
-        sarcd["link"] = {"kind": "odrive", "encoder_ms": 1e3 / rate, "heartbeat_ms": 20.0}
-        drive["profile"] = {"kind": "odrive", "encoder_ms": 1e3 / rate, "heartbeat_ms": 20.0}
-    (out / f"sarcd-{profile}.yaml").write_text(yaml.safe_dump(sarcd))
-    (out / f"emulator-{profile}.yaml").write_text(yaml.safe_dump(drive))
-    return rig.run_pair(bus, out, 5.0, ["--rate", str(rate), "--config",
-                                        str(out / f"sarcd-{profile}.yaml")],
-                        ["--config", str(out / f"emulator-{profile}.yaml")])
+        sarcd["link"] = {"kind": "odrive", "encoder_ms": 1e3 / rate, "heartbeat_ms": 20.0,
+                         "sampling": sampling, "heartbeat_timeout": 0.5 * slow}
+        drive["profile"] = {"kind": "odrive", "heartbeat_ms": 20.0,
+                            "encoder_ms": 1e3 / rate if sampling == "streamed" else 0.0}
+    name = f"{profile}-{sampling}" if profile == "odrive" else profile
+    (out / f"sarcd-{name}.yaml").write_text(yaml.safe_dump(sarcd))
+    (out / f"emulator-{name}.yaml").write_text(yaml.safe_dump(drive))
+
+    def pair() -> dict:
+        return rig.run_pair(bus, out, 5.0, ["--rate", str(rate), "--config",
+                                            str(out / f"sarcd-{name}.yaml")],
+                            ["--config", str(out / f"emulator-{name}.yaml")])
+
+    if bus is not rig.VCAN:
+        return pair()
+    log = out / f"candump-{name}.log"
+    with open(log, "w") as fh:
+        cap = subprocess.Popen(["candump", "-L", bus.channel], stdout=fh)
+        try:
+            time.sleep(0.3)
+            result = pair()
+            time.sleep(0.3)
+        finally:
+            cap.terminate()
+            cap.wait(timeout=10)
+    return {**result, "candump_log": str(log)}
 
 
 def converge_cia402(bus: rig.Bus, out: Path, rate: float, emu: list[str]) -> dict:
@@ -300,6 +327,10 @@ def converge_odrive(bus: rig.Bus, out: Path, rate: float, emu: list[str]) -> dic
     return converge_profile("odrive", bus, out, rate, emu)
 
 
+def converge_odrive_rtr(bus: rig.Bus, out: Path, rate: float, emu: list[str]) -> dict:
+    return converge_profile("odrive", bus, out, rate, emu, sampling="rtr")
+
+
 def read_config(args: list[str]) -> dict:
     """The YAML of a ``--config FILE`` among these arguments, or an empty mapping."""
     if "--config" not in args:
@@ -308,7 +339,8 @@ def read_config(args: list[str]) -> dict:
 
 
 SCENARIOS = {"converge": converge, "converge_cia402": converge_cia402,
-             "converge_odrive": converge_odrive, "two_axes": two_axes, "four_axes": four_axes,
+             "converge_odrive": converge_odrive, "converge_odrive_rtr": converge_odrive_rtr,
+             "two_axes": two_axes, "four_axes": four_axes,
              "watchdog_on_sigkill": watchdog_on_sigkill,
              "silent_drive": silent_drive, "bad_frames": bad_frames,
              "candump_capture": candump_capture, "notify": notify, "top_json": top_json}

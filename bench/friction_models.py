@@ -134,8 +134,8 @@ def main() -> None:
                       f"roughness {r['current_rms_diff']['first_10pct']:.3f}/"
                       f"{r['current_rms_diff']['last_10pct']:.3f} A  near reversals "
                       f"{r['error_share_near_reversals']:.0%}"
-                      + (f"  J {est['J']:.3f} B+k {est['B_plus_kvis']:.2f} "
-                         f"tau_st {est['tau_st']:.3f}" if est else ""), flush=True)
+                      + (f"  J {est['J_hat']:.3f} B+k {est['Bk_hat']:.2f} "
+                         f"tau_st {est['tau_st_hat']:.3f}" if est else ""), flush=True)
     targets = {}
     for traj in ("paper", "slow"):
         sarc_l = runs[f"{traj}/lugre/sarc"]["rms_error_half"]

@@ -35,7 +35,7 @@ from bench.progress import Progress  # noqa: E402
 from sarcd import sim, trajectory  # noqa: E402
 from sarcd.metrics import current_rms_diff  # noqa: E402
 
-ESTIMATES = ("J_hat", "B_plus_kvis_hat", "tau_st_hat", "psi1", "psi2", "psi3", "psi4",
+ESTIMATES = ("J_hat", "Bk_hat", "tau_st_hat", "psi1_hat", "psi2_hat", "psi3_hat", "psi4_hat",
              "rho_hat")
 
 

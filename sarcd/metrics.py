@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-ESTIMATE_KEYS = (("J", "J_hat"), ("B_plus_kvis", "B_plus_kvis_hat"), ("tau_st", "tau_st_hat"))
+from sarcd.control import ESTIMATES
 
 
 def _window(t: np.ndarray, e: np.ndarray, lo: float, hi: float) -> tuple[float, float]:
@@ -46,12 +46,12 @@ def current_rms_diff(i: np.ndarray) -> dict[str, float]:
             "last_10pct": float(np.sqrt(np.mean(d[-n:] ** 2)))}
 
 
-def final_estimates(cols: dict[str, np.ndarray]) -> dict[str, Any]:
-    if len(cols["t"]) == 0 or np.isnan(cols["J_hat"][-1]):
+def final_estimates(cols: dict[str, np.ndarray]) -> dict[str, float]:
+    """The last row's estimates, keyed by the record's column names; those the law does not
+    have (NaN) are left out, so a PD run gives {}."""
+    if len(cols["t"]) == 0:
         return {}
-    out: dict[str, Any] = {k: float(cols[c][-1]) for k, c in ESTIMATE_KEYS}
-    out["Psi"] = [float(cols[f"psi{k}"][-1]) for k in range(1, 5)]
-    return out
+    return {k: float(cols[k][-1]) for k in ESTIMATES if k in cols and not np.isnan(cols[k][-1])}
 
 
 def summary(cols: dict[str, np.ndarray], period: float) -> dict[str, Any]:

@@ -77,16 +77,15 @@ def render(cols: Cols, outdir: str | Path, *, label: str = "SARC",
 
     if _has(cols, "J_hat"):
         # A record rebuilt from CAN frames has only the estimates ControllerStatus carries.
-        names = [n for n in (("J_hat", "J^ (A s²/rad)", "J"),
-                             ("B_plus_kvis_hat", "(B+k_vis)^ (A s/rad)", "B_plus_kvis"),
-                             ("tau_st_hat", "τ_st^ (A)", "tau_st")) if _has(cols, n[0])]
+        names = [n for n in (("J_hat", "J_hat (A s²/rad)"), ("Bk_hat", "Bk_hat (A s/rad)"),
+                             ("tau_st_hat", "tau_st_hat (A)")) if _has(cols, n[0])]
         fig, axes = plt.subplots(len(names), 1, figsize=(8, 2.4 * len(names) + 0.5),
                                  sharex=True, squeeze=False)
         axes = axes[:, 0]
-        for ax, (col, ylabel, key) in zip(axes, names, strict=True):
+        for ax, (col, ylabel) in zip(axes, names, strict=True):
             ax.plot(t, cols[col], color="C0", label="estimate")
-            if truth and key in truth:
-                ax.axhline(truth[key], color="k", ls="--", lw=1, label=f"true {truth[key]:g}")
+            if truth and col in truth:
+                ax.axhline(truth[col], color="k", ls="--", lw=1, label=f"true {truth[col]:g}")
             ax.set_ylabel(ylabel)
             ax.grid(alpha=0.3)
             ax.legend(loc="best")

@@ -2,7 +2,9 @@
 
 Columns (units): t (s), qd (rad), qd_dot (rad/s), q (rad, as the controller measured it),
 qdot (rad/s, as measured), i (A, commanded after the clamp), e (rad), r (rad/s), rho_hat (A),
-J_hat, B_plus_kvis_hat, tau_st_hat, psi1..psi4 (estimates), stuck (0/1, the controller's view),
+the estimates under the laws' own names (sarcd.control.ESTIMATES: J_hat (A s^2/rad), Bk_hat
+(A s/rad, (B+k_vis)^), tau_st_hat (A), psi1_hat..psi4_hat (A, A, A s/rad, A s^2/rad^2); NaN for
+an estimate the law does not have), stuck (0/1, the controller's view),
 saturated (0/1), and, only where the truth is known (the simulator; empty in sarcd):
 q_true (rad), qdot_true (rad/s), friction (A), omega_abs (A, |residual| of eq. 14).
 """
@@ -16,14 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
+from sarcd.control import ESTIMATES
 from sarcd.control.base import Output, Reference
 
-COLUMNS = ("t", "qd", "qd_dot", "q", "qdot", "i", "e", "r", "rho_hat", "J_hat",
-           "B_plus_kvis_hat", "tau_st_hat", "psi1", "psi2", "psi3", "psi4", "stuck", "saturated",
-           "q_true", "qdot_true", "friction", "omega_abs")
-
-ESTIMATE_COLUMNS = {"J": "J_hat", "B_plus_kvis": "B_plus_kvis_hat", "tau_st": "tau_st_hat",
-                    "psi1": "psi1", "psi2": "psi2", "psi3": "psi3", "psi4": "psi4"}
+COLUMNS = ("t", "qd", "qd_dot", "q", "qdot", "i", "e", "r", "rho_hat", *ESTIMATES, "stuck",
+           "saturated", "q_true", "qdot_true", "friction", "omega_abs")
 
 
 NO_TRUTH = (math.nan,) * 4  # q_true, qdot_true, friction, omega_abs: only a simulator knows
@@ -34,7 +33,7 @@ def row(t: float, ref: Reference, q: float, qdot: float, out: Output,
     """One cycle's row in COLUMNS order, for the simulator and the daemon alike; an estimate
     the law does not have is NaN."""
     return (t, ref.q, ref.v, q, qdot, out.current, out.e, out.r, out.rho,
-            *[est.get(k, math.nan) for k in ESTIMATE_COLUMNS], float(out.stuck),
+            *[est.get(k, math.nan) for k in ESTIMATES], float(out.stuck),
             float(out.saturated), *truth)
 
 

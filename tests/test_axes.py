@@ -170,8 +170,8 @@ def test_two_axes_each_track_like_their_own_simulator_run() -> None:
         if share >= 0.25:
             assert rms <= 2 * ref, (node, rms, ref, share)
     # Each axis adapted to its own motor: J^ near its plant's J.
-    assert a1["final_estimates"]["J"] == pytest.approx(2.0, rel=0.2)
-    assert a2["final_estimates"]["J"] == pytest.approx(1.2, rel=0.25)
+    assert a1["final_estimates"]["J_hat"] == pytest.approx(2.0, rel=0.2)
+    assert a2["final_estimates"]["J_hat"] == pytest.approx(1.2, rel=0.25)
 
 
 def test_a_fault_on_axis_two_stops_both_axes_in_that_cycle() -> None:

@@ -21,11 +21,11 @@ def test_json_record_and_plots(tmp_path: Path) -> None:
                 "rms_error_last_1s", "max_error_last_1s", "stuck_time_s", "final_estimates",
                 "rho_covers_omega_fraction", "current_rms_diff", "peak_current", "wall_time_s"):
         assert key in r, key
-    assert set(r["final_estimates"]) == {"J", "B_plus_kvis", "tau_st", "Psi"}
-    assert len(r["final_estimates"]["Psi"]) == 4
+    assert set(r["final_estimates"]) == {"J_hat", "Bk_hat", "tau_st_hat", "psi1_hat",
+                                         "psi2_hat", "psi3_hat", "psi4_hat"}
     cols = read_csv(rec)
     assert len(cols["t"]) == 2001 and cols["t"][-1] == pytest.approx(2.0)
-    assert cols["J_hat"][-1] == pytest.approx(r["final_estimates"]["J"], rel=1e-6)
+    assert cols["J_hat"][-1] == pytest.approx(r["final_estimates"]["J_hat"], rel=1e-6)
     names = {p.name for p in figs.glob("*.png")}
     assert {"fig03_pd_sticking.png", "fig04_position.png", "fig08_friction_torque.png",
             "fig09_adaptation.png", "fig10_rho_vs_omega.png", "tracking_error_log.png"} <= names

@@ -25,6 +25,6 @@ def test_daemon_tracks_like_the_simulator(paper_run: dict, sarc_sampled: dict) -
     assert s["overruns"] == 0 and s["bad_frames"] == {}
     # Measured: 2.260e-4 against sarc-sim's 2.265e-4 rad over [5, 10] s.
     assert s["rms_error_half"] == pytest.approx(sarc_sampled["rms_error_half"], rel=0.05)
-    for k in ("J", "B_plus_kvis", "tau_st"):
+    for k in ("J_hat", "Bk_hat", "tau_st_hat"):
         assert s["final_estimates"][k] == pytest.approx(sarc_sampled["final_estimates"][k],
                                                         rel=0.03)

@@ -45,8 +45,8 @@ SAMPLES = {
                       "Fault": 0, "EncoderError": 0},
     "DriveStatus": {"State": 2, "FaultCode": 1, "MeasuredCurrent": 0.5,
                     "TimeSinceCommand": 51.2, "Heartbeat": 3},
-    "ControllerStatus": {"State": 2, "FaultCode": 0, "Overruns": 12, "JHat": 1.997,
-                         "TauStHat": 1.486},
+    "ControllerStatus": {"State": 2, "FaultCode": 0, "Overruns": 12, "J_hat": 1.997,
+                         "tau_st_hat": 1.486},
 }
 
 

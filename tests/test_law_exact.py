@@ -65,9 +65,9 @@ def test_a_large_step_after_an_overrun_stays_finite_and_bounded(law: str, steps:
         est = ctrl.estimates(out.state)
         assert all(math.isfinite(v) for v in est.values())
         if law == "sarc":
-            assert g.J_min <= est["J"] <= g.J_max and est["tau_st"] >= g.tau_st_min
-            assert est["B_plus_kvis"] <= g.Bk_max
-            assert all(0.0 <= est[f"psi{i}"] <= g.psi_max for i in range(1, 5))
+            assert g.J_min <= est["J_hat"] <= g.J_max and est["tau_st_hat"] >= g.tau_st_min
+            assert est["Bk_hat"] <= g.Bk_max
+            assert all(0.0 <= est[f"psi{i}_hat"] <= g.psi_max for i in range(1, 5))
         state = out.state
 
 

@@ -129,7 +129,7 @@ def test_the_daemon_brings_the_drive_up_and_tracks_like_the_simulation(profile: 
     # window is clear cannot judge the law: the simulated-timeline tests do.
     if share >= 0.25:
         assert rms <= 3.0 * ref, (rms, ref, share)
-    assert s["final_estimates"]["J"] == pytest.approx(2.0, rel=0.3), s["final_estimates"]
+    assert s["final_estimates"]["J_hat"] == pytest.approx(2.0, rel=0.3), s["final_estimates"]
 
 
 def cia402_commands(frames: list[can.Message], node: int) -> tuple[int, list[tuple[int, int]]]:

@@ -33,7 +33,7 @@ def test_closed_loop_converges_and_shuts_down_cleanly() -> None:
     # The schedule is exact: the 2000 slots of the 4 s each ran once or were skipped after an
     # overrun (skipped_slots also counts those skipped before Running), never run twice.
     assert s["cycles"] <= 2001 <= s["cycles"] + s["skipped_slots"] + 1, s
-    assert s["final_estimates"]["J"] == pytest.approx(2.0, rel=0.15), s["final_estimates"]
+    assert s["final_estimates"]["J_hat"] == pytest.approx(2.0, rel=0.15), s["final_estimates"]
     # Tracking judged on what ran: the rows 50 ms clear of any stall (two or more cycles
     # without a row). A busy machine may leave too little of that to judge; then the
     # simulated-timeline test (test_daemon_simtime.py) is the judge of the same code.

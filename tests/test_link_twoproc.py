@@ -76,7 +76,7 @@ def test_closed_loop_converges_over_the_profile(profile: str, tmp_path: Path) ->
     rms, share = settled_rms(read_csv(r["record"]), 1 / 500.0, since=4.0)
     if share >= 0.25:
         assert rms < 2e-3, rms
-    assert s["final_estimates"]["J"] == pytest.approx(2.0, rel=0.2)
+    assert s["final_estimates"]["J_hat"] == pytest.approx(2.0, rel=0.2)
     # The drive-emulator served the profile on node 1 and heard sarcd's commands.
     node = r["emulator"]["nodes"]["1"]
     assert r["emulator"]["profile"] == profile
@@ -98,7 +98,7 @@ def test_closed_loop_converges(bus: str, tmp_path: Path) -> None:
     # In the guest (50 Hz) the 2 ms feedback-to-command latency, a tenth of the period, acts
     # like extra inertia: J^ 2.2-2.7 over one guest run's last seconds (2.48 at the end of one
     # with 26 overruns in 225 cycles), against sarc-sim's 2.10 at 50 Hz without the delay.
-    assert s["final_estimates"]["J"] == pytest.approx(2.0, rel=0.2 if rate >= 200 else 0.4)
+    assert s["final_estimates"]["J_hat"] == pytest.approx(2.0, rel=0.2 if rate >= 200 else 0.4)
     # The drive heard every Sync of the cycles sarcd ran (and those before it was Running).
     assert r["emulator"]["frames"]["sync"] >= s["cycles"]
 

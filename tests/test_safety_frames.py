@@ -158,7 +158,7 @@ class NanEstimateAfter:
 
     def estimates(self, state) -> dict[str, float]:
         est = self.inner.estimates(state)
-        return {**est, "J": math.nan} if self.poisoned else est
+        return {**est, "J_hat": math.nan} if self.poisoned else est
 
 
 def test_a_non_finite_estimate_trips_non_finite(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -195,7 +195,7 @@ def test_reload_keeps_the_adaptation_state_on_the_bus() -> None:
     spy.close()
     s = d.summary()
     assert rc == 0 and s["reloads"] == {"applied": 1} and s["faults"] == {}
-    status = [(f.t, f.values["JHat"]) for f in frames if f.name == "ControllerStatus"]
+    status = [(f.t, f.values["J_hat"]) for f in frames if f.name == "ControllerStatus"]
     i = next(k for k, (t, _) in enumerate(status) if t > marks["t"])
     assert status[i][0] > marks["t"] + 2 / RATE  # the reload is between frames i - 1 and i
     before, after = status[i - 1][1], status[i][1]

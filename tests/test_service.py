@@ -114,7 +114,8 @@ def test_reload_applies_gains_and_keeps_adaptation() -> None:
     assert d.ctrl.p.K_D == 3.0
     # The adaptation went on from where it was: J^ had left its initial 1.0 before the reload
     # and is not reset to it after.
-    assert seen["before"]["J"] > 1.3 and s["final_estimates"]["J"] > seen["before"]["J"] - 0.2
+    before = seen["before"]["J_hat"]
+    assert before > 1.3 and s["final_estimates"]["J_hat"] > before - 0.2
     assert s["rms_error_last_1s"] < 2e-3  # over [3, 4] s; [1, 2] s is still converging
 
 

@@ -294,7 +294,7 @@ def test_reload_with_new_gains_keeps_the_adaptation_state() -> None:
 
     plain, reloaded = run(cfg), run(cfg, during=hup)
     assert reloaded.summary["reloads"] == {"applied": 1}
-    j = {name: [(f.t, f.values["JHat"]) for f in r.frames if f.name == "ControllerStatus"]
+    j = {name: [(f.t, f.values["J_hat"]) for f in r.frames if f.name == "ControllerStatus"]
          for name, r in (("plain", plain), ("reloaded", reloaded))}
     # Up to the reload the two runs are the same; the first status after it differs only by
     # what one status period (0.1 s) under the new K_D changes, not by a reset to J^ = 1.
@@ -326,13 +326,14 @@ def test_tracking_over_the_bus_matches_the_simulator() -> None:
     assert 0.8 <= ratio <= 1.1
     # Measured against sarc-sim: J^ 0.15 %, (B+k)^ 0.1 %, tau_st^ 1.7 %, Psi^ up to 8 %.
     got, want = r.summary["final_estimates"], ref["final_estimates"]
-    assert got["J"] == pytest.approx(want["J"], abs=0.01)
-    assert got["B_plus_kvis"] == pytest.approx(want["B_plus_kvis"], rel=0.01)
-    assert got["tau_st"] == pytest.approx(want["tau_st"], rel=0.05)
+    assert got["J_hat"] == pytest.approx(want["J_hat"], abs=0.01)
+    assert got["Bk_hat"] == pytest.approx(want["Bk_hat"], rel=0.01)
+    assert got["tau_st_hat"] == pytest.approx(want["tau_st_hat"], rel=0.05)
     # Psi^ integrates |r| beyond its dead-zone; the rig's 100 us bus latency raises the small
     # ones (measured psi2 0.047 against 0.035, psi3 0.012 against 0.009).
-    assert got["Psi"][0] == pytest.approx(want["Psi"][0], rel=0.05)
-    assert got["Psi"] == pytest.approx(want["Psi"], rel=0.4)
+    assert got["psi1_hat"] == pytest.approx(want["psi1_hat"], rel=0.05)
+    psi = [f"psi{k}_hat" for k in range(1, 5)]
+    assert [got[k] for k in psi] == pytest.approx([want[k] for k in psi], rel=0.4)
 
 
 GOLDEN_LOG = [

@@ -38,10 +38,10 @@ def test_slow_trajectory_with_hysteresis_stays_bounded_and_tracks(
         assert r["all_finite"]
         assert r["last_over_first_settled"] <= 1.5 and r["rms_last_minute"] < 2e-3
         assert r["current_rms_diff_last_over_first_settled"] <= 1.5
-        assert all(0.0 <= v <= 5.0 for v in r["estimate_ranges"]["psi2"])
+        assert all(0.0 <= v <= 5.0 for v in r["estimate_ranges"]["psi2_hat"])
         settled = r["estimate_ranges_after_minute_1"]
         assert settled["J_hat"][1] - settled["J_hat"][0] < 0.1
-        assert settled["B_plus_kvis_hat"][1] - settled["B_plus_kvis_hat"][0] < 2.0
+        assert settled["Bk_hat"][1] - settled["Bk_hat"][0] < 2.0
     # Psi^ leakage keeps the robust term small where the dead-zone alone lets it grow.
     assert reports["slow_hysteresis_sigma"]["estimate_ranges"]["rho_hat"][1] < \
         0.25 * reports["slow_hysteresis"]["estimate_ranges"]["rho_hat"][1]

@@ -77,9 +77,9 @@ def test_top_reports_what_the_daemon_summary_says(two_axis_log, capsys) -> None:
         # window the last second of cycles: the same steps but for a few at the edges.
         assert n["loop"]["rms_error"] == pytest.approx(a["rms_error_last_1s"], rel=0.1)
         est = a["final_estimates"]  # the status sent at shutdown carries the final state
-        assert n["controller"]["J"] == pytest.approx(est["J"], abs=1e-3)
-        assert n["controller"]["tau_st"] == pytest.approx(est["tau_st"], abs=1e-3)
-        assert n["loop"]["B_plus_kvis"] == pytest.approx(est["B_plus_kvis"], abs=0.01)
+        assert n["controller"]["J_hat"] == pytest.approx(est["J_hat"], abs=1e-3)
+        assert n["controller"]["tau_st_hat"] == pytest.approx(est["tau_st_hat"], abs=1e-3)
+        assert n["loop"]["Bk_hat"] == pytest.approx(est["Bk_hat"], abs=0.01)
         assert n["messages"]["CurrentCommand"]["count"] >= a["cycles"]
         assert n["messages"]["DriveFeedback"]["count"] >= a["cycles"] - a["missed_feedback"]
         assert n["messages"]["ControllerTelemetry"]["count"] == \
@@ -237,9 +237,9 @@ def test_telemetry_scales_fit_real_figures() -> None:
         back = tel.decode(tel.encode({"CycleRate": 999.8, "MissedFeedback": 67, "ErrorRms": e}))
         assert back["ErrorRms"] == pytest.approx(e, abs=1e-7) and back["CycleRate"] == \
             pytest.approx(999.8)
-    big = clipped(eff, {"CurrentRms": 3.2, "CurrentPeak": 24.6, "BkHat": 1e6,
-                         "RhoHat": math.nan})
-    assert big == {"CurrentRms": 3.2, "CurrentPeak": 24.6, "BkHat": 327.67, "RhoHat": 0.0}
+    big = clipped(eff, {"CurrentRms": 3.2, "CurrentPeak": 24.6, "Bk_hat": 1e6,
+                         "rho_hat": math.nan})
+    assert big == {"CurrentRms": 3.2, "CurrentPeak": 24.6, "Bk_hat": 327.67, "rho_hat": 0.0}
     assert clipped(tel, {"MissedFeedback": 10**6})["MissedFeedback"] == 65535  # saturates
 
 

@@ -65,7 +65,8 @@ def apply_overrides(scn: sim.Scenario, args: Any) -> sim.Scenario:
 
 def truth(scn: sim.Scenario) -> dict[str, float]:
     m = scn.plant.motor
-    return {"J": m.J, "B_plus_kvis": m.B + m.friction.k_vis, "tau_st": m.friction.tau_st}
+    """The plant's true values of the estimates, keyed by the estimates' names."""
+    return {"J_hat": m.J, "Bk_hat": m.B + m.friction.k_vis, "tau_st_hat": m.friction.tau_st}
 
 
 def progress_printer(duration: float, quiet: bool) -> Any:
@@ -138,8 +139,7 @@ def print_summary(r: dict[str, Any]) -> None:
         f"{r['current_rms_diff']['last_10pct']:.3g} A",
     ]
     if est:
-        lines.append(f"  estimates: J {est['J']:.4f}  B+k {est['B_plus_kvis']:.3f}  "
-                     f"tau_st {est['tau_st']:.4f}  Psi {[round(x, 4) for x in est['Psi']]}")
+        lines.append("  estimates: " + "  ".join(f"{k} {v:.4g}" for k, v in est.items()))
     if "rho_covers_omega_fraction" in r:
         lines.append(f"  rho_hat >= |omega| over [T/2,T]: {r['rho_covers_omega_fraction']:.1%}")
     sys.stdout.write("\n".join(lines) + "\n")

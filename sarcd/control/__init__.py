@@ -9,7 +9,12 @@ from sarcd.control.sarc import SarcController, SarcParams
 LAWS: dict[str, tuple[type, type]] = {"sarc": (SarcParams, SarcController),
                                       "pd": (PDParams, PDController)}
 
+# Every estimate any law has, in registry order: the record's estimate columns.
+ESTIMATES: tuple[str, ...] = tuple(dict.fromkeys(
+    name for _, law in LAWS.values() for name in law.ESTIMATES))
+
 __all__ = [
+           "ESTIMATES",
            "LAWS",
            "Controller",
            "Output",

@@ -26,7 +26,13 @@ class Output(NamedTuple):
 
 
 class Controller(Protocol):
-    """A law with frozen parameters; ``step`` is pure: same inputs, same outputs."""
+    """A law with frozen parameters; ``step`` is pure: same inputs, same outputs.
+
+    ``ESTIMATES`` names what ``estimates`` returns: the record's columns, the summary's keys
+    and the telemetry's signals take these names as they are, so each is a C identifier
+    ending in ``_hat``."""
+
+    ESTIMATES: tuple[str, ...]
 
     def initial(self) -> Any: ...
 

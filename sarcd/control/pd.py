@@ -17,6 +17,8 @@ class PDParams:
 
 
 class PDController:
+    ESTIMATES: tuple[str, ...] = ()
+
     def __init__(self, params: PDParams) -> None:
         self.p = params
 

@@ -136,6 +136,8 @@ class SarcState(NamedTuple):
 
 
 class SarcController:
+    ESTIMATES = ("J_hat", "Bk_hat", "tau_st_hat", "psi1_hat", "psi2_hat", "psi3_hat", "psi4_hat")
+
     def __init__(self, params: SarcParams) -> None:
         self.p = params
         self._J_on_desired = params.safeguards.J_regressor == "desired"
@@ -146,9 +148,8 @@ class SarcController:
                          tuple(ini.Psi), True)  # type: ignore[arg-type]
 
     def estimates(self, state: SarcState) -> dict[str, float]:
-        return {"J": state.J, "B_plus_kvis": state.Bk, "tau_st": state.tau_st,
-                "psi1": state.psi[0], "psi2": state.psi[1], "psi3": state.psi[2],
-                "psi4": state.psi[3]}
+        return dict(zip(self.ESTIMATES, (state.J, state.Bk, state.tau_st, *state.psi),
+                        strict=True))
 
     def step(self, state: SarcState, t: float, q: float, qdot: float, ref: Reference) -> Output:
         p = self.p

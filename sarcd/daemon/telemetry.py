@@ -104,7 +104,7 @@ class TelemetrySender:
     def send(self, node: int, rate_hz: float, missed: int, figures: Mapping[str, float],
              estimates: Mapping[str, float], rho: float) -> None:
         values = {"CycleRate": rate_hz, "MissedFeedback": missed, **figures,
-                  "BkHat": estimates.get("B_plus_kvis", 0.0), "RhoHat": rho}
+                  "Bk_hat": estimates.get("Bk_hat", 0.0), "rho_hat": rho}
         for codec in self._codec.values():
             self._send(node, codec, values)
 
@@ -114,7 +114,8 @@ class TelemetrySender:
         if self._status is not None:
             self._send(node, self._status, {
                 "State": state, "FaultCode": fault, "Overruns": overruns,
-                "JHat": estimates.get("J", 0.0), "TauStHat": estimates.get("tau_st", 0.0)})
+                "J_hat": estimates.get("J_hat", 0.0),
+                "tau_st_hat": estimates.get("tau_st_hat", 0.0)})
 
     def _send(self, node: int, codec: MessageCodec, values: Mapping[str, float]) -> None:
         data = codec.encode(clipped(codec, values))

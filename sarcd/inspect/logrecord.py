@@ -25,7 +25,8 @@ def from_frames(frames: Iterable[Decoded], node: int, counts_per_rev: int, perio
                 traj: trajectory.TrajectorySpec) -> dict[str, np.ndarray]:
     ref_of = trajectory.make(traj)
     feedback: dict[int, dict[str, float]] = {}
-    est = {"J_hat": math.nan, "tau_st_hat": math.nan}
+    carried = ("J_hat", "tau_st_hat")  # ControllerStatus's signals are the record's columns
+    est = dict.fromkeys(carried, math.nan)
     k: int | None = None
     last_counter = 0
     rows: list[dict[str, float]] = []
@@ -36,7 +37,7 @@ def from_frames(frames: Iterable[Decoded], node: int, counts_per_rev: int, perio
         if d.name == "DriveFeedback":
             feedback[int(v["Counter"])] = v
         elif d.name == "ControllerStatus":
-            est = {"J_hat": v["JHat"], "tau_st_hat": v["TauStHat"]}
+            est = {k: v[k] for k in carried}
         elif d.name == "CurrentCommand" and v["Enable"]:
             fb = feedback.pop(int(v["Counter"]), None)
             if fb is None:

@@ -12,7 +12,7 @@ from typing import Any, Protocol, TextIO
 COLUMNS = (  # (heading, width; negative: left-aligned text)
     ("node", 4), ("ctrl", -12), ("fault", -18), ("drive", -8), ("dfault", -14), ("loop Hz", 7),
     ("cmd Hz", 7), ("fb Hz", 7), ("fb jit us", 9), ("ovr", 5), ("miss", 5), ("rms e rad", 9),
-    ("I rms", 6), ("I pk", 6), ("J^", 6), ("(B+k)^", 7), ("tau_st^", 7), ("rho^", 6),
+    ("I rms", 6), ("I pk", 6), ("J_hat", 6), ("Bk_hat", 7), ("tau_st_hat", 10), ("rho_hat", 7),
     ("age s", 6), ("", 0))
 
 
@@ -39,8 +39,8 @@ def _row(n: dict[str, Any]) -> list[str]:
             _fault(d["fault"]), _f(lp["rate_hz"], ".1f"), rate("CurrentCommand"),
             rate("DriveFeedback"), _f(m.get("DriveFeedback", {}).get("jitter_us_p99"), ".0f"),
             _f(c["overruns"], "d"), _f(lp["missed_feedback"], "d"), _f(lp["rms_error"], ".2e"),
-            _f(lp["current_rms"], ".2f"), _f(lp["current_peak"], ".2f"), _f(c["J"], ".3f"),
-            _f(lp["B_plus_kvis"], ".2f"), _f(c["tau_st"], ".3f"), _f(lp["rho"], ".3f"),
+            _f(lp["current_rms"], ".2f"), _f(lp["current_peak"], ".2f"), _f(c["J_hat"], ".3f"),
+            _f(lp["Bk_hat"], ".2f"), _f(c["tau_st_hat"], ".3f"), _f(lp["rho_hat"], ".3f"),
             _f(n["age_s"], ".2f"), _mark(n)]
 
 

@@ -81,8 +81,8 @@ class NativeLink(Link):
         clip = lambda v: max(-32.767, min(32.767, v)) if math.isfinite(v) else 0.0  # noqa: E731
         self._send(self._ids["ControllerStatus"][node], "ControllerStatus", {
             "State": state, "FaultCode": fault, "Overruns": min(overruns, 65535),
-            "JHat": clip(estimates.get("J", 0.0)),
-            "TauStHat": clip(estimates.get("tau_st", 0.0))})
+            "J_hat": clip(estimates.get("J_hat", 0.0)),
+            "tau_st_hat": clip(estimates.get("tau_st_hat", 0.0))})
 
     # -- frames in ------------------------------------------------------------------------
     def collect(self, deadline: float) -> dict[int, Sample]:

@@ -2,8 +2,8 @@
 
     python bench/faults.py [--rate 250] [--duration 3] [--json bench/results/faults.json]
 
-In one process over python-can's virtual bus (as tests/test_faults.py, which asserts the same
-outcomes). Prints one row per injection and writes JSON.
+In one process over python-can's virtual bus (bench/inprocess.py; tests/test_faults.py
+asserts the same outcomes). Prints one row per injection and writes JSON.
 """
 
 from __future__ import annotations
@@ -17,9 +17,9 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
+from bench.inprocess import daemon, daemon_config, drive, new_channel  # noqa: E402
 from drive_emulator.config import EmulatorConfig  # noqa: E402
 from drive_emulator.faults import FaultConfig  # noqa: E402
-from tests.harness import daemon, daemon_config, drive, new_channel  # noqa: E402
 
 CASES = {
     "drop 2%": FaultConfig(drop_fraction=0.02),

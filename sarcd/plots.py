@@ -5,6 +5,7 @@ Figures that need the plant's truth (friction, |omega|) are drawn only when the 
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 
 import matplotlib
@@ -115,6 +116,43 @@ def render(cols: Cols, outdir: str | Path, *, label: str = "SARC",
     _save(fig, out / "tracking_error_log.png", written)
     if friction_loops and _has(cols, "friction") and _has(cols, "qdot_true"):
         _friction_velocity(cols, out / "fig11_friction_velocity.png", written)
+    return written
+
+
+def axes_figure(records: Mapping[int, Cols], labels: Mapping[int, str]) -> plt.Figure:
+    """Several axes of one session side by side: one row per node (position against its
+    reference, |e| on a log scale, the commanded current), rows in node order."""
+    nodes = sorted(records)
+    fig, grid = plt.subplots(len(nodes), 3, figsize=(13, 2.8 * len(nodes) + 0.6),
+                             squeeze=False)
+    for row, node in zip(grid, nodes, strict=True):
+        cols, label = records[node], labels[node]
+        t = cols["t"]
+        pos, err, cur = row
+        pos.plot(t, cols["qd"], ":", color="k", lw=1.5, label="desired")
+        pos.plot(t, cols["q"], "-", color="C0", lw=1.2, label="actual")
+        pos.set(ylabel="position (rad)", title=f"node {node}: {label} position")
+        pos.legend(loc="best")
+        err.semilogy(t, np.maximum(np.abs(cols["q"] - cols["qd"]), 1e-9), color="C0", lw=0.8)
+        err.set(ylabel="|q - qd| (rad)", title=f"node {node}: tracking error")
+        cur.plot(t, cols["i"], color="C1", lw=0.8)
+        cur.set(ylabel="current (A)", title=f"node {node}: commanded current")
+        for ax in row:
+            ax.grid(alpha=0.3)
+    for ax in grid[-1]:
+        ax.set_xlabel("time (s)")
+    return fig
+
+
+def render_axes(records: Mapping[int, Cols], outdir: str | Path,
+                labels: Mapping[int, str]) -> list[Path]:
+    """A session of several axes: each node's figures in ``outdir/node<N>/`` and
+    ``axes.png``, one row per node."""
+    out = Path(outdir)
+    written: list[Path] = []
+    for node, cols in sorted(records.items()):
+        written += render(cols, out / f"node{node}", label=labels[node])
+    _save(axes_figure(records, labels), out / "axes.png", written)
     return written
 
 

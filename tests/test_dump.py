@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import can
@@ -275,3 +276,78 @@ def test_python_can_log_formats_decode_the_same(session, tmp_path: Path, ext: st
     assert [(o["id"], o["data"]) for o in objs] == \
         [(m.arbitration_id, bytes(m.data).hex().upper()) for m in frames]
     assert {o["message"] for o in objs} >= {"Sync", "DriveFeedback", "CurrentCommand"}
+
+
+TWO_AXES_YAML = """\
+loop: {rate_hz: 250, status_rate_hz: 1, max_missed_feedback: 100}
+axes:
+  - {node_id: 1}
+  - {node_id: 2, trajectory: {kind: sine, amplitude: 0.3, omega: 2.0}}
+"""
+
+
+@pytest.fixture(scope="module")
+def two_axis_session(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, dict]:
+    """3 s of two axes at 250 Hz (node 2 on its own sine), every frame in a candump -L log.
+    Threads on the virtual bus: 100 missed cycles ride through this VM's stalls."""
+    from drive_emulator.config import EmulatorConfig
+    from sarcd import config
+    from sarcd.daemon import DaemonConfig
+    from tests.harness import drives
+
+    d = tmp_path_factory.mktemp("two-axes")
+    yaml = d / "sarcd.yaml"
+    yaml.write_text(TWO_AXES_YAML)
+    cfg = config.load(DaemonConfig, yaml)
+    emu = EmulatorConfig()
+    ch = new_channel()
+    tap = can.Bus(interface="virtual", channel=ch)
+    with drives(ch, [replace(emu, bus=replace(emu.bus, node_id=n)) for n in (1, 2)]), \
+            daemon(ch, cfg) as sarcd:
+        sarcd.run(duration=3.0)
+    frames = []
+    while (m := tap.recv(timeout=0)) is not None:
+        frames.append(m)
+    tap.shutdown()
+    log = d / "two-axes.log"
+    log.write_text("".join(format_line(m, "vcan0") + "\n" for m in frames))
+    return log, yaml, sarcd.summary()
+
+
+def test_plot_of_a_two_axis_log_has_a_row_per_node(two_axis_session, tmp_path: Path) -> None:
+    from sarcd import config, plots
+    from sarcd.daemon import DaemonConfig
+    from sarcd.metrics import summary as record_summary
+
+    log, yaml, summary = two_axis_session
+    cfg = config.load(DaemonConfig, yaml)
+    recs = dump.records([decode(PROTO, m) for m in read_log(log)], cfg)
+    assert sorted(recs) == [1, 2]
+    for node, cols in recs.items():
+        # Each rebuilt with its own axis's reference: node 2 against node 1's would be off by
+        # the whole sine.
+        got = record_summary(cols, 1 / 250)["rms_error_last_1s"]
+        want = summary["axes"][str(node)]["rms_error_last_1s"]
+        assert got == pytest.approx(want, rel=0.1), node
+    fig = plots.axes_figure(recs, {1: "SARC", 2: "SARC"})
+    grid = fig.axes
+    assert len(grid) == 2 * 3
+    assert [ax.get_title() for ax in grid[::3]] == ["node 1: SARC position",
+                                                   "node 2: SARC position"]
+    for row, node in zip((grid[0:3], grid[3:6]), (1, 2), strict=True):
+        qd_line, q_line = row[0].get_lines()
+        assert list(qd_line.get_ydata()) == list(recs[node]["qd"])
+        assert list(q_line.get_ydata()) == list(recs[node]["q"])
+        assert list(row[2].get_lines()[0].get_ydata()) == list(recs[node]["i"])
+
+    p = run(str(log), "--quiet", "--plot", str(tmp_path / "all"), "--config", str(yaml))
+    assert p.returncode == 0, p.stderr
+    out = tmp_path / "all"
+    assert (out / "axes.png").is_file()
+    for node in (1, 2):
+        assert (out / f"node{node}" / "fig04_position.png").is_file()
+    p = run(str(log), "--quiet", "--plot", str(tmp_path / "one"), "--config", str(yaml),
+            "--filter", "node=2")
+    assert p.returncode == 0, p.stderr
+    one = tmp_path / "one"
+    assert (one / "fig04_position.png").is_file() and not (one / "axes.png").exists()

@@ -14,7 +14,7 @@ import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any, TextIO
+from typing import TYPE_CHECKING, Any, TextIO
 
 import can
 
@@ -23,11 +23,15 @@ from sarcd.bus import BusOpenError, open_bus
 from sarcd.cli import top
 from sarcd.cli.common import EXIT_OK, EXIT_RUNTIME, EXIT_USAGE, Parser, missing_extra, setup_logging
 from sarcd.daemon import DaemonConfig
+from sarcd.daemon.settings import axes_of
 from sarcd.inspect.busstats import TrafficStats
 from sarcd.inspect.candump import LogFormatError, format_line, read_log
 from sarcd.inspect.decode import Decoded, decode
 from sarcd.protocol import DEFAULT_DBC, Protocol
 from sarcd.schema import ConfigError
+
+if TYPE_CHECKING:
+    import numpy as np
 
 log = logging.getLogger("sarcdump")
 
@@ -62,9 +66,11 @@ examples:
     p.add_argument("--duration", type=float, metavar="S", help="live: stop after S seconds")
     p.add_argument("--count", type=int, metavar="N", help="stop after N frames")
     p.add_argument("--plot", metavar="DIR", help="write the paper-style figures of the session "
-                   "(from a log, or from a sarcd --record CSV as SOURCE)")
+                   "(from a log, or from a sarcd --record CSV as SOURCE); a log of several "
+                   "nodes: each node's in DIR/nodeN/ and DIR/axes.png, one row per node "
+                   "(--filter node=N for one)")
     p.add_argument("--config", metavar="FILE", help="sarcd.yaml of the session, for --plot "
-                   "(trajectory, rate, encoder, node); default: the shipped defaults")
+                   "(rate; each axis's trajectory and encoder); default: the shipped defaults")
     top = p.add_argument_group("live view (--top)")
     top.add_argument("--top", action="store_true", help="a table of every node on the bus "
                      "(state, faults, rates, loop health, tracking, estimates), refreshed; "
@@ -158,20 +164,42 @@ def print_stats(report: dict[str, Any], out: TextIO) -> None:
                   f"{m['counter_lost']:5d}\n")
 
 
-def plot(args: Any, decoded: list[Decoded], cfg: DaemonConfig) -> list[Path]:
-    from sarcd import plots
+def records(decoded: list[Decoded], cfg: DaemonConfig) -> dict[int, dict[str, np.ndarray]]:
+    """One record per node with closed-loop cycles in the frames, rebuilt with that axis's
+    trajectory and encoder from ``cfg`` (a node it does not list takes its top level)."""
     from sarcd.inspect import logrecord
+
+    axes = {a.node_id: a for a in axes_of(cfg)}
+    nodes = sorted({d.node for d in decoded if d.name == "DriveFeedback" and d.node is not None})
+    out = {}
+    for node in nodes:
+        ax = axes.get(node, cfg)
+        cols = logrecord.from_frames(decoded, node, ax.counts_per_rev, 1.0 / cfg.loop.rate_hz,
+                                     ax.trajectory)
+        if len(cols["t"]):
+            out[node] = cols
+    return out
+
+
+def plot(args: Any, decoded: list[Decoded], cfg: DaemonConfig) -> list[Path]:
+    """The figures of every node decoded: one node's in DIR, several nodes' each in
+    DIR/node<N>/ beside DIR/axes.png (one row per node)."""
+    from sarcd import plots
     from sarcd.record import read_csv
 
     if Path(args.source).suffix.lower() == ".csv":
-        cols = read_csv(args.source)
-    else:
-        cols = logrecord.from_frames(decoded, cfg.bus.node_id, cfg.counts_per_rev,
-                                     1.0 / cfg.loop.rate_hz, cfg.trajectory)
-        if len(cols["t"]) == 0:
-            raise ValueError(f"no closed-loop cycles of node {cfg.bus.node_id} in "
-                             f"{args.source} (Sync/DriveFeedback/enabled CurrentCommand)")
-    return plots.render(cols, args.plot, label=f"{cfg.controller.upper()} (CAN)")
+        return plots.render(read_csv(args.source), args.plot,
+                            label=f"{cfg.controller.upper()} (CAN)")
+    recs = records(decoded, cfg)
+    if not recs:
+        raise ValueError(f"no closed-loop cycles in {args.source} "
+                         "(DriveFeedback and the enabled CurrentCommand with its counter)")
+    axes = {a.node_id: a for a in axes_of(cfg)}
+    labels = {n: f"{axes.get(n, cfg).controller.upper()} (CAN)" for n in recs}
+    if len(recs) == 1:
+        ((node, cols),) = recs.items()
+        return plots.render(cols, args.plot, label=labels[node])
+    return plots.render_axes(recs, args.plot, labels)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,85 +1,40 @@
 """The ODrive CAN Simple codec, derived from ``dbc/odrive-cansimple.dbc``.
 
 The DBC holds node 0's messages; node N's frame ID is that ID + (N << 5) (``node_id << 5 |
-cmd_id``). As in ``sarcd.protocol``, cantools reads the DBC once and a shift-and-mask codec is
-derived from it, because cantools' own encode/decode is too slow for every frame at 1 kHz;
-``tests/test_odrive_protocol.py`` proves the two identical. Unlike the native DBC, most signals
-here are IEEE-754 float32, and values are not range-checked: the firmware takes any float.
+cmd_id``). The codec is ``sarcd.dbc_codec``'s, as for sarcd's own DBC;
+``tests/test_odrive_protocol.py`` proves it identical to cantools. Unlike the native DBC, most
+signals here are IEEE-754 float32, and values are not range-checked: the firmware takes any
+float.
 """
 
 from __future__ import annotations
 
 import math
-import struct
-from collections.abc import Mapping
-from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import cantools
+from sarcd.dbc_codec import FrameError, MessageLayout, SignalCodec, read_dbc
+
+if TYPE_CHECKING:
+    from cantools.database.can import Signal
 
 DBC_PATH = Path(__file__).resolve().parent.parent / "dbc" / "odrive-cansimple.dbc"
 CMD_BITS = 5
 CMD_MASK = (1 << CMD_BITS) - 1
 MAX_NODE = 0x3F
 
-_F32 = struct.Struct("<f")
-_U32 = struct.Struct("<I")
+
+class Message(MessageLayout):
+    """A message of the ODrive DBC: its layout and its command ID (the ID's low 5 bits)."""
+
+    def __init__(self, name: str, cmd: int, length: int, signals: list[SignalCodec]) -> None:
+        super().__init__(name, length, signals, checked=False)
+        self.cmd = cmd
 
 
-class ODriveFrameError(ValueError):
-    """A frame that cannot be used; ``kind`` names the counter it belongs in."""
-
-    def __init__(self, kind: str, detail: str) -> None:
-        self.kind = kind
-        super().__init__(f"{kind}: {detail}")
-
-
-@dataclass(frozen=True)
-class Signal:
-    name: str
-    start: int
-    length: int
-    is_float: bool
-    choices: Mapping[int, str]
-
-
-@dataclass(frozen=True)
-class Message:
-    name: str
-    cmd: int
-    length: int
-    signals: tuple[Signal, ...]
-
-    def encode(self, values: Mapping[str, float]) -> bytes:
-        """Pack every signal (all must be given); integers must fit their bits."""
-        word = 0
-        for s in self.signals:
-            try:
-                v = values[s.name]
-            except KeyError:
-                raise ODriveFrameError("encode", f"{self.name}.{s.name} missing") from None
-            if s.is_float:
-                raw = _U32.unpack(_F32.pack(v))[0]
-            else:
-                raw = int(v)
-                if raw != v or not 0 <= raw < 1 << s.length:
-                    raise ODriveFrameError("encode", f"{self.name}.{s.name}={v} does not fit "
-                                                     f"{s.length} unsigned bits")
-            word |= raw << s.start
-        return word.to_bytes(self.length, "little")
-
-    def decode(self, data: bytes | bytearray) -> dict[str, float]:
-        """Unpack; a wrong length raises ODriveFrameError("wrong_length")."""
-        if len(data) != self.length:
-            raise ODriveFrameError("wrong_length", f"{self.name} has {len(data)} bytes, "
-                                                   f"DBC says {self.length}")
-        word = int.from_bytes(data, "little")
-        out: dict[str, float] = {}
-        for s in self.signals:
-            raw = (word >> s.start) & ((1 << s.length) - 1)
-            out[s.name] = _F32.unpack(_U32.pack(raw))[0] if s.is_float else raw
-        return out
+def _supported(s: Signal) -> bool:
+    return s.scale == 1 and s.offset == 0 and (s.length == 32 if s.is_float else not s.is_signed)
 
 
 class ODriveProtocol:
@@ -87,20 +42,13 @@ class ODriveProtocol:
 
     def __init__(self, dbc_path: str | Path = DBC_PATH) -> None:
         self.dbc_path = Path(dbc_path)
-        self.db = cantools.database.load_file(str(dbc_path))
+        self.db, messages = read_dbc(dbc_path, _supported,
+                                     "little-endian float32 and unscaled unsigned signals")
         self.messages: dict[str, Message] = {}
-        for m in self.db.messages:
+        for m, sigs in messages:
             if m.frame_id > CMD_MASK:
                 raise ValueError(f"{dbc_path}: {m.name} is not a node-0 ID (0x{m.frame_id:X})")
-            sigs = []
-            for s in m.signals:
-                if s.byte_order != "little_endian" or s.scale != 1 or s.offset != 0 or (
-                        s.is_float and s.length != 32) or (not s.is_float and s.is_signed):
-                    raise ValueError(f"{dbc_path}: {m.name}.{s.name}: only little-endian "
-                                     "float32 and unscaled unsigned signals are supported")
-                sigs.append(Signal(s.name, s.start, s.length, s.is_float,
-                                   {int(k): str(v) for k, v in (s.choices or {}).items()}))
-            self.messages[m.name] = Message(m.name, m.frame_id, m.length, tuple(sigs))
+            self.messages[m.name] = Message(m.name, m.frame_id, m.length, sigs)
         self.by_cmd = {m.cmd: m for m in self.messages.values()}
         self.cmd = {name: m.cmd for name, m in self.messages.items()}
 
@@ -120,11 +68,11 @@ class ODriveProtocol:
     def decode_frame(self, arbitration_id: int, data: bytes | bytearray,
                      is_remote: bool = False) -> tuple[str, int, dict[str, float] | None]:
         """(message, node, values) of a frame, for inspection (sarcdump); values is None for a
-        request (an RTR frame). Unknown command IDs and wrong lengths raise ODriveFrameError."""
+        request (an RTR frame). Unknown command IDs and wrong lengths raise FrameError."""
         node, cmd = self.split(arbitration_id)
         m = self.by_cmd.get(cmd)
         if m is None or arbitration_id > 0x7FF:
-            raise ODriveFrameError("unknown_id", f"0x{arbitration_id:X} is not in "
+            raise FrameError("unknown_id", f"0x{arbitration_id:X} is not in "
                                                  f"{self.dbc_path.name}")
         return m.name, node, None if is_remote else m.decode(data)
 

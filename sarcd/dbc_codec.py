@@ -1,0 +1,142 @@
+"""The codec scaffolding of every DBC we speak (``sarcd.protocol``, ``sarcd.odrive_protocol``).
+
+cantools reads a DBC once; from its signal definitions a shift-and-mask codec is derived,
+because cantools' own encode/decode costs tens of microseconds a frame, too much at 1 kHz.
+Each protocol keeps its own frame-ID scheme and says which signals it supports, and whether
+values are physical and range-checked (``checked``: sarcd's DBC) or raw as the firmware takes
+them (an integer must be exact, a float32 is passed as it is: ODrive's).
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import cantools
+from cantools.database.can import Message, Signal
+
+_F32 = struct.Struct("<f")
+_U32 = struct.Struct("<I")
+
+
+class FrameError(ValueError):
+    """A frame that cannot be used; ``kind`` names the counter it belongs in."""
+
+    def __init__(self, kind: str, detail: str) -> None:
+        self.kind = kind
+        super().__init__(f"{kind}: {detail}")
+
+
+@dataclass(frozen=True)
+class SignalCodec:
+    name: str
+    start: int
+    length: int
+    signed: bool
+    is_float: bool  # IEEE-754 float32, unscaled
+    scale: float
+    offset: float
+    minimum: float | None
+    maximum: float | None
+    unit: str
+    choices: Mapping[int, str]
+    integer: bool  # scale and offset are integers: decode gives an int, as cantools does
+
+    @classmethod
+    def of(cls, s: Signal) -> SignalCodec:
+        return cls(s.name, s.start, s.length, s.is_signed, s.is_float, s.scale, s.offset,
+                   s.minimum, s.maximum, s.unit or "",
+                   {int(k): str(v) for k, v in (s.choices or {}).items()},
+                   float(s.scale).is_integer() and float(s.offset).is_integer())
+
+    @property
+    def raw_min(self) -> int:
+        return -(1 << (self.length - 1)) if self.signed else 0
+
+    @property
+    def raw_max(self) -> int:
+        return (1 << (self.length - 1)) - 1 if self.signed else (1 << self.length) - 1
+
+
+class MessageLayout:
+    """One message's layout: pack and unpack its little-endian signals."""
+
+    def __init__(self, name: str, length: int, signals: list[SignalCodec],
+                 checked: bool) -> None:
+        self.name = name
+        self.length = length
+        self.signals = signals
+        self.checked = checked
+        self.by_name = {s.name: s for s in signals}
+
+    def encode(self, values: Mapping[str, float]) -> bytes:
+        """Pack; every signal must be given. ``checked``: physical values, finite and in
+        their DBC range; otherwise raw ones, an integer exact."""
+        word = 0
+        for s in self.signals:
+            try:
+                v = values[s.name]
+            except KeyError:
+                raise FrameError("encode", f"{self.name}.{s.name} missing") from None
+            if s.is_float:
+                word |= _U32.unpack(_F32.pack(v))[0] << s.start
+                continue
+            if self.checked:
+                if not math.isfinite(v):
+                    raise FrameError("encode", f"{self.name}.{s.name} is not finite: {v}")
+                if (s.minimum is not None and v < s.minimum) or (
+                        s.maximum is not None and v > s.maximum):
+                    raise FrameError("encode", f"{self.name}.{s.name}={v} outside "
+                                               f"[{s.minimum}, {s.maximum}]")
+                raw = round((v - s.offset) / s.scale)
+            else:
+                raw = int(v)
+                if raw != v:
+                    raise FrameError("encode", f"{self.name}.{s.name}={v} is not an integer")
+            if not s.raw_min <= raw <= s.raw_max:
+                raise FrameError("encode", f"{self.name}.{s.name}={v} does not fit "
+                                           f"{s.length} {'signed' if s.signed else 'unsigned'}"
+                                           " bits")
+            word |= (raw & ((1 << s.length) - 1)) << s.start
+        return word.to_bytes(self.length, "little")
+
+    def decode(self, data: bytes | bytearray) -> dict[str, float]:
+        """Unpack; a wrong length raises FrameError, and so does, ``checked``, a value outside
+        its DBC range."""
+        if len(data) != self.length:
+            raise FrameError("wrong_length", f"{self.name} has {len(data)} bytes, "
+                                             f"DBC says {self.length}")
+        word = int.from_bytes(data, "little")
+        out: dict[str, float] = {}
+        for s in self.signals:
+            raw = (word >> s.start) & ((1 << s.length) - 1)
+            if s.is_float:
+                out[s.name] = _F32.unpack(_U32.pack(raw))[0]
+                continue
+            if s.signed and raw >> (s.length - 1):
+                raw -= 1 << s.length
+            v = raw * s.scale + s.offset if not s.integer else int(raw * s.scale + s.offset)
+            if self.checked and ((s.minimum is not None and v < s.minimum - 1e-9) or (
+                    s.maximum is not None and v > s.maximum + 1e-9)):
+                raise FrameError("out_of_range", f"{self.name}.{s.name}={v} outside "
+                                                 f"[{s.minimum}, {s.maximum}]")
+            out[s.name] = v
+        return out
+
+
+def read_dbc(path: str | Path, supported: Callable[[Signal], bool],
+             what: str) -> tuple[cantools.database.Database,
+                                 list[tuple[Message, list[SignalCodec]]]]:
+    """The DBC and each message's signal codecs; a signal ``supported`` refuses is a
+    ValueError naming it and saying ``what`` is supported."""
+    db = cantools.database.load_file(str(path))
+    out = []
+    for m in db.messages:
+        for s in m.signals:
+            if s.byte_order != "little_endian" or s.is_multiplexer or not supported(s):
+                raise ValueError(f"{path}: {m.name}.{s.name}: only {what} are supported")
+        out.append((m, [SignalCodec.of(s) for s in m.signals]))
+    return db, out

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import itertools
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import replace
 
@@ -31,18 +31,25 @@ TOLERANT_DRIVE = EmulatorConfig(drive=DriveParams(watchdog_ms=STALL_S * 1e3))
 
 
 @contextmanager
-def drive(channel: str, cfg: EmulatorConfig | None = None) -> Iterator[DriveNode]:
-    bus = can.Bus(interface="virtual", channel=channel)
-    node = DriveNode(bus, cfg or TOLERANT_DRIVE)
+def _in_thread(bus: can.BusABC, run: Callable[[Callable[[], bool]], None]) -> Iterator[None]:
+    """``run(should_stop)`` in a thread until the block ends; then the bus is shut down."""
     stop = threading.Event()
-    th = threading.Thread(target=node.run, args=(stop.is_set,), daemon=True)
+    th = threading.Thread(target=run, args=(stop.is_set,), daemon=True)
     th.start()
     try:
-        yield node
+        yield
     finally:
         stop.set()
         th.join(timeout=5)
         bus.shutdown()
+
+
+@contextmanager
+def drive(channel: str, cfg: EmulatorConfig | None = None) -> Iterator[DriveNode]:
+    bus = can.Bus(interface="virtual", channel=channel)
+    node = DriveNode(bus, cfg or TOLERANT_DRIVE)
+    with _in_thread(bus, node.run):
+        yield node
 
 
 @contextmanager
@@ -51,15 +58,8 @@ def drives(channel: str, cfgs: list[EmulatorConfig]) -> Iterator[list[DriveNode]
     --nodes runs them."""
     bus = can.Bus(interface="virtual", channel=channel)
     nodes = [DriveNode(bus, c) for c in cfgs]
-    stop = threading.Event()
-    th = threading.Thread(target=DriveBank(nodes).run, args=(stop.is_set,), daemon=True)
-    th.start()
-    try:
+    with _in_thread(bus, DriveBank(nodes).run):
         yield nodes
-    finally:
-        stop.set()
-        th.join(timeout=5)
-        bus.shutdown()
 
 
 def daemon_config(rate_hz: float = 500.0, **loop: float) -> DaemonConfig:

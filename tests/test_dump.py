@@ -9,6 +9,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import can
+import numpy as np
 import pytest
 
 from sarcd.cli import dump
@@ -288,18 +289,18 @@ axes:
 
 @pytest.fixture(scope="module")
 def two_axis_session(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, dict]:
-    """3 s of two axes at 250 Hz (node 2 on its own sine), every frame in a candump -L log.
-    Threads on the virtual bus: 100 missed cycles ride through this VM's stalls."""
-    from drive_emulator.config import EmulatorConfig
+    """3 s of two axes at 250 Hz (node 2 on its own sine), every frame in a candump -L log,
+    and each axis's record as the daemon kept it. Threads on the virtual bus: 100 missed
+    cycles and the drives' 250 ms watchdog ride through this VM's stalls."""
     from sarcd import config
     from sarcd.daemon import DaemonConfig
-    from tests.harness import drives
+    from tests.harness import TOLERANT_DRIVE, drives
 
     d = tmp_path_factory.mktemp("two-axes")
     yaml = d / "sarcd.yaml"
     yaml.write_text(TWO_AXES_YAML)
     cfg = config.load(DaemonConfig, yaml)
-    emu = EmulatorConfig()
+    emu = TOLERANT_DRIVE
     ch = new_channel()
     tap = can.Bus(interface="virtual", channel=ch)
     with drives(ch, [replace(emu, bus=replace(emu.bus, node_id=n)) for n in (1, 2)]), \
@@ -311,24 +312,26 @@ def two_axis_session(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Pa
     tap.shutdown()
     log = d / "two-axes.log"
     log.write_text("".join(format_line(m, "vcan0") + "\n" for m in frames))
-    return log, yaml, sarcd.summary()
+    return log, yaml, {a.node: a.recorder.columns() for a in sarcd.axes}
 
 
 def test_plot_of_a_two_axis_log_has_a_row_per_node(two_axis_session, tmp_path: Path) -> None:
     from sarcd import config, plots
     from sarcd.daemon import DaemonConfig
-    from sarcd.metrics import summary as record_summary
 
-    log, yaml, summary = two_axis_session
+    log, yaml, kept = two_axis_session
     cfg = config.load(DaemonConfig, yaml)
     recs = dump.records([decode(PROTO, m) for m in read_log(log)], cfg)
     assert sorted(recs) == [1, 2]
     for node, cols in recs.items():
-        # Each rebuilt with its own axis's reference: node 2 against node 1's would be off by
-        # the whole sine.
-        got = record_summary(cols, 1 / 250)["rms_error_last_1s"]
-        want = summary["axes"][str(node)]["rms_error_last_1s"]
-        assert got == pytest.approx(want, rel=0.1), node
+        # Each rebuilt with its own axis's reference: the error of every cycle the daemon
+        # recorded is the one it measured (node 2 against node 1's reference would be off by
+        # the whole sine). The rebuild also has the cycles whose feedback came after the
+        # daemon's deadline: it held the command, the frames still pair up.
+        own = dict(zip(np.round(kept[node]["t"], 9), kept[node]["e"], strict=True))
+        at = {t: e for t, e in zip(np.round(cols["t"], 9), cols["e"], strict=True) if t in own}
+        assert len(at) == len(own) > 100, node
+        assert max(abs(e - own[t]) for t, e in at.items()) < 1e-9, node
     fig = plots.axes_figure(recs, {1: "SARC", 2: "SARC"})
     grid = fig.axes
     assert len(grid) == 2 * 3

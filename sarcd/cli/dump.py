@@ -202,6 +202,19 @@ def plot(args: Any, decoded: list[Decoded], cfg: DaemonConfig) -> list[Path]:
     return plots.render_axes(recs, args.plot, labels)
 
 
+# What reading SOURCE can raise: a corrupt log or a bus that would not open, in words that
+# name it already, or the system's error, which needs SOURCE beside it.
+SOURCE_ERRORS = (LogFormatError, BusOpenError, OSError, can.CanError)
+
+
+def source_failed(exc: Exception, source: str) -> int:
+    if isinstance(exc, (LogFormatError, BusOpenError)):
+        log.error("%s", exc)
+    else:
+        log.error("%s: %s", source, exc)
+    return EXIT_RUNTIME
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     setup_logging(args.verbose)
@@ -234,12 +247,8 @@ def main(argv: list[str] | None = None) -> int:
         try:
             top.run(read_log(args.source) if is_file else live(args, idle=True), proto, filt,
                     args, replay=is_file)
-        except (LogFormatError, BusOpenError) as exc:
-            log.error("%s", exc)
-            return EXIT_RUNTIME
-        except (OSError, can.CanError) as exc:
-            log.error("%s: %s", args.source, exc)
-            return EXIT_RUNTIME
+        except SOURCE_ERRORS as exc:
+            return source_failed(exc, args.source)
         return EXIT_OK
     stats = TrafficStats(args.bitrate)
     logfh = open(args.log, "w") if args.log else None  # noqa: SIM115
@@ -263,12 +272,8 @@ def main(argv: list[str] | None = None) -> int:
             n += 1
             if args.count and n >= args.count:
                 break
-    except (LogFormatError, BusOpenError) as exc:
-        log.error("%s", exc)
-        return EXIT_RUNTIME
-    except (OSError, can.CanError) as exc:
-        log.error("%s: %s", args.source, exc)
-        return EXIT_RUNTIME
+    except SOURCE_ERRORS as exc:
+        return source_failed(exc, args.source)
     finally:
         if logfh:
             logfh.close()

@@ -76,6 +76,7 @@ class MessageLayout:
         """Pack; every signal must be given. ``checked``: physical values, finite and in
         their DBC range; otherwise raw ones, an integer exact."""
         word = 0
+        checked = self.checked
         for s in self.signals:
             try:
                 v = values[s.name]
@@ -84,7 +85,7 @@ class MessageLayout:
             if s.is_float:
                 word |= _U32.unpack(_F32.pack(v))[0] << s.start
                 continue
-            if self.checked:
+            if checked:
                 if not math.isfinite(v):
                     raise FrameError("encode", f"{self.name}.{s.name} is not finite: {v}")
                 if (s.minimum is not None and v < s.minimum) or (
@@ -110,6 +111,7 @@ class MessageLayout:
             raise FrameError("wrong_length", f"{self.name} has {len(data)} bytes, "
                                              f"DBC says {self.length}")
         word = int.from_bytes(data, "little")
+        checked = self.checked
         out: dict[str, float] = {}
         for s in self.signals:
             raw = (word >> s.start) & ((1 << s.length) - 1)
@@ -119,7 +121,7 @@ class MessageLayout:
             if s.signed and raw >> (s.length - 1):
                 raw -= 1 << s.length
             v = raw * s.scale + s.offset if not s.integer else int(raw * s.scale + s.offset)
-            if self.checked and ((s.minimum is not None and v < s.minimum - 1e-9) or (
+            if checked and ((s.minimum is not None and v < s.minimum - 1e-9) or (
                     s.maximum is not None and v > s.maximum + 1e-9)):
                 raise FrameError("out_of_range", f"{self.name}.{s.name}={v} outside "
                                                  f"[{s.minimum}, {s.maximum}]")

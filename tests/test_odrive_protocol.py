@@ -7,7 +7,7 @@ import struct
 
 import cantools
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from sarcd.odrive_protocol import DBC_PATH, ODriveProtocol, odrive_protocol
@@ -60,6 +60,7 @@ def test_error_bits_are_named():
 f32 = st.floats(width=32, allow_nan=False)
 
 
+@settings(deadline=None)  # a wall-clock limit: this VM stalls an example for a second
 @given(st.data())
 def test_codec_matches_cantools_on_every_message(data):
     p = odrive_protocol()

@@ -5,6 +5,7 @@ Figures that need the plant's truth (friction, |omega|) are drawn only when the 
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 
 import matplotlib
@@ -77,16 +78,15 @@ def render(cols: Cols, outdir: str | Path, *, label: str = "SARC",
 
     if _has(cols, "J_hat"):
         # A record rebuilt from CAN frames has only the estimates ControllerStatus carries.
-        names = [n for n in (("J_hat", "J^ (A s²/rad)", "J"),
-                             ("B_plus_kvis_hat", "(B+k_vis)^ (A s/rad)", "B_plus_kvis"),
-                             ("tau_st_hat", "τ_st^ (A)", "tau_st")) if _has(cols, n[0])]
+        names = [n for n in (("J_hat", "J_hat (A s²/rad)"), ("Bk_hat", "Bk_hat (A s/rad)"),
+                             ("tau_st_hat", "tau_st_hat (A)")) if _has(cols, n[0])]
         fig, axes = plt.subplots(len(names), 1, figsize=(8, 2.4 * len(names) + 0.5),
                                  sharex=True, squeeze=False)
         axes = axes[:, 0]
-        for ax, (col, ylabel, key) in zip(axes, names, strict=True):
+        for ax, (col, ylabel) in zip(axes, names, strict=True):
             ax.plot(t, cols[col], color="C0", label="estimate")
-            if truth and key in truth:
-                ax.axhline(truth[key], color="k", ls="--", lw=1, label=f"true {truth[key]:g}")
+            if truth and col in truth:
+                ax.axhline(truth[col], color="k", ls="--", lw=1, label=f"true {truth[col]:g}")
             ax.set_ylabel(ylabel)
             ax.grid(alpha=0.3)
             ax.legend(loc="best")
@@ -116,6 +116,43 @@ def render(cols: Cols, outdir: str | Path, *, label: str = "SARC",
     _save(fig, out / "tracking_error_log.png", written)
     if friction_loops and _has(cols, "friction") and _has(cols, "qdot_true"):
         _friction_velocity(cols, out / "fig11_friction_velocity.png", written)
+    return written
+
+
+def axes_figure(records: Mapping[int, Cols], labels: Mapping[int, str]) -> plt.Figure:
+    """Several axes of one session side by side: one row per node (position against its
+    reference, |e| on a log scale, the commanded current), rows in node order."""
+    nodes = sorted(records)
+    fig, grid = plt.subplots(len(nodes), 3, figsize=(13, 2.8 * len(nodes) + 0.6),
+                             squeeze=False)
+    for row, node in zip(grid, nodes, strict=True):
+        cols, label = records[node], labels[node]
+        t = cols["t"]
+        pos, err, cur = row
+        pos.plot(t, cols["qd"], ":", color="k", lw=1.5, label="desired")
+        pos.plot(t, cols["q"], "-", color="C0", lw=1.2, label="actual")
+        pos.set(ylabel="position (rad)", title=f"node {node}: {label} position")
+        pos.legend(loc="best")
+        err.semilogy(t, np.maximum(np.abs(cols["q"] - cols["qd"]), 1e-9), color="C0", lw=0.8)
+        err.set(ylabel="|q - qd| (rad)", title=f"node {node}: tracking error")
+        cur.plot(t, cols["i"], color="C1", lw=0.8)
+        cur.set(ylabel="current (A)", title=f"node {node}: commanded current")
+        for ax in row:
+            ax.grid(alpha=0.3)
+    for ax in grid[-1]:
+        ax.set_xlabel("time (s)")
+    return fig
+
+
+def render_axes(records: Mapping[int, Cols], outdir: str | Path,
+                labels: Mapping[int, str]) -> list[Path]:
+    """A session of several axes: each node's figures in ``outdir/node<N>/`` and
+    ``axes.png``, one row per node."""
+    out = Path(outdir)
+    written: list[Path] = []
+    for node, cols in sorted(records.items()):
+        written += render(cols, out / f"node{node}", label=labels[node])
+    _save(axes_figure(records, labels), out / "axes.png", written)
     return written
 
 

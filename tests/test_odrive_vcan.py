@@ -60,8 +60,14 @@ def test_sarcd_over_odrive_on_vcan_and_its_candump_capture_decodes(sampling: str
         assert names["Get_Encoder_Estimates"] >= s["cycles"] - s["missed_feedback"]
     assert names["Set_Input_Torque"] >= s["cycles"]
     assert names["Heartbeat"] >= 2 and names["Set_Axis_State"] >= 2  # arm and disarm
-    data_lines = [ln for ln in log.read_text().splitlines()
-                  if "#R" not in ln and int(ln.split()[2].split("#")[0], 16) < 0x700]
+    # The shipped DBC lists node 0's IDs (node N's are ID + N << 5, as in ODrive's own):
+    # cantools reads node 1's data frames moved to node 0.
+    data_lines = []
+    for ln in log.read_text().splitlines():
+        stamp, iface, frame = ln.split()
+        cob, data = frame.split("#", 1)
+        if not data.startswith("R") and int(cob, 16) < 0x700:
+            data_lines.append(f"{stamp} {iface} {int(cob, 16) & 0x1F:03X}#{data}")
     c = subprocess.run([sys.executable, "-m", "cantools", "decode", "--single-line",
                         str(DBC_PATH)], input="\n".join(data_lines) + "\n",
                        capture_output=True, text=True, timeout=120)

@@ -28,6 +28,7 @@ sys.path.insert(0, str(HERE.parent))
 
 from bench.progress import Progress  # noqa: E402
 from bench.sleep_baseline import measure  # noqa: E402
+from bench.transport import bare_cycle  # noqa: E402
 from sarcd import rig, rt, sim, trajectory  # noqa: E402
 from sarcd.daemon import DaemonConfig, bus_load_pct  # noqa: E402
 from sarcd.daemon.settings import AxisConfig  # noqa: E402
@@ -53,10 +54,12 @@ def sim_rms_half(n: int, rate: float, duration: float) -> float:
 
 
 def run_case(bus: rig.Bus, n_axes: int, rate: float, duration: float, rt_args: list[str],
-             out: Path) -> dict:
+             out: Path, timer_slack_ns: int | None = None) -> dict:
     nodes = list(range(1, n_axes + 1))
-    sarcd = {"loop": {"max_missed_feedback": 100},  # as config/sarcd-vm.yaml: the run lasts
-             "axes": [{"node_id": n, "trajectory": axis_setup(n)[0]} for n in nodes]}
+    sarcd: dict = {"loop": {"max_missed_feedback": 100},  # as config/sarcd-vm.yaml: the run lasts
+                   "axes": [{"node_id": n, "trajectory": axis_setup(n)[0]} for n in nodes]}
+    if timer_slack_ns is not None:
+        sarcd["realtime"] = {"timer_slack_ns": timer_slack_ns}
     emu = {"axes": [{"node_id": n, "plant": {"motor": axis_setup(n)[1]}} for n in nodes]}
     out.mkdir(parents=True, exist_ok=True)
     (out / "sarcd.yaml").write_text(yaml.safe_dump(sarcd))
@@ -93,6 +96,8 @@ def main() -> int:
                     default=["1x500", "2x500", "4x500", "1x1000", "2x1000", "4x1000", "1x2000"])
     ap.add_argument("--duration", type=float, default=10.0)
     ap.add_argument("--rt-priority", type=int, default=None)
+    ap.add_argument("--timer-slack-ns", type=int, default=None,
+                    help="sarcd's realtime.timer_slack_ns, and the floor's (Linux default 50 us)")
     ap.add_argument("--json", default=str(HERE / "results" / "axes.json"))
     args = ap.parse_args()
     use_vcan = rig.have_vcan()
@@ -105,10 +110,12 @@ def main() -> int:
         rig.prepare_private_namespace()
     bus = rig.VCAN if use_vcan else rig.UDP
     rt_args = ["--rt-priority", str(args.rt_priority)] if args.rt_priority else []
-    if args.rt_priority:  # the floor under the same scheduling as the pair
-        rt.apply(rt.RealtimeConfig(sched_fifo_priority=args.rt_priority))
+    # The floor under the same scheduling and timer slack as sarcd.
+    rt.apply(rt.RealtimeConfig(sched_fifo_priority=args.rt_priority,
+                               timer_slack_ns=args.timer_slack_ns))
     result: dict = {"bus": bus.interface, "duration_s": args.duration,
-                    "rt_priority": args.rt_priority, "floor": {}, "cases": {}}
+                    "rt_priority": args.rt_priority, "timer_slack_ns": args.timer_slack_ns,
+                    "floor": {}, "cases": {}}
     progress = Progress("bench/axes.py")
     for done, case in enumerate(args.cases):
         progress.update(done / len(args.cases), f"{case} next")
@@ -121,14 +128,21 @@ def main() -> int:
             print(f"floor at {rate:g} Hz: {f['late_pct']:.2f} % wake-ups later than a period, "
                   f"p99 {f['p99_us']:.0f} us")
         row = run_case(bus, n_axes, rate, args.duration, rt_args,
-                       HERE / "results" / f"axes-{case}")
+                       HERE / "results" / f"axes-{case}", args.timer_slack_ns)
         floor = result["floor"][key]["late_pct"]
         if "refused" not in row:
             row["overrun_ratio_to_floor"] = row["overrun_pct"] / floor if floor else None
+            # The same frames with no sarcd and no drive code: the transport's share.
+            bare = row["bare_cycle"] = bare_cycle(bus, n_axes, rate, min(5.0, args.duration))
+            row["cpu_us_per_axis_per_cycle_net"] = \
+                (row["cpu_us_per_cycle"] - bare["cpu_us_per_cycle"]) / n_axes
             print(f"{n_axes} axes at {rate:g} Hz: overruns {row['overrun_pct']:.2f} % "
                   f"(floor {floor:.2f} %, x{row['overrun_ratio_to_floor'] or float('nan'):.1f}),"
                   f" latency p99 {row['latency_us']['p99']:.0f} us, sarcd CPU "
-                  f"{row['cpu_us_per_axis_per_cycle']:.0f} us/axis/cycle, emulator "
+                  f"{row['cpu_us_per_axis_per_cycle']:.0f} us/axis/cycle "
+                  f"({row['cpu_us_per_axis_per_cycle_net']:.0f} net of the bare loop's "
+                  f"{bare['cpu_us_per_cycle']:.0f} us/cycle, which overran "
+                  f"{bare['overrun_pct']:.2f} %), emulator "
                   f"{row['cpu_pct_emulator']:.0f} %, missed {row['missed_feedback']}, RMS x sim "
                   + " ".join(f"{v:.2f}" for v in row["rms_ratio_to_sim"].values())
                   + f", faults {row['faults'] or 'none'}")

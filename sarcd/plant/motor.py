@@ -46,16 +46,21 @@ class Motor:
         self._lugre: lugre.LugreParams | None = model.params if model.kind == "lugre" else None
         self._lugre_friction = 0.0
         self._level = functools.partial(level, params.friction)
+        # The parameters _accel reads 40,000 times a second in the emulator, read once here;
+        # the arithmetic is breakaway()'s and level()'s, in the same order.
+        f = params.friction
+        self._beta = (f.tau_st, *f.beta)
+        self._stribeck = (f.tau_e, f.T0)
+        self._stribeck_decel = (f.hysteresis.tau_e_decel, f.hysteresis.T0_decel)
+        self._damping = params.B + f.k_vis
 
     def _accel(self, q: float, v: float, i: float, s: float) -> float:
-        p = self.p
-        f = p.friction
-        tau_e, t0 = f.tau_e, f.T0
-        if self.decelerating and f.hysteresis.enabled:
-            tau_e, t0 = f.hysteresis.tau_e_decel, f.hysteresis.T0_decel
+        tau_e, t0 = self._stribeck_decel if self.decelerating and self._hysteresis else \
+            self._stribeck
         speed = s * v if s * v > 0.0 else 0.0
-        level = breakaway(f, q) - tau_e * (1.0 - math.exp(-t0 * speed))
-        return (i - (p.B + f.k_vis) * v - s * level) / p.J
+        tau_st, b1, b2, b3 = self._beta
+        level = tau_st + b1 * math.sin(b2 * q + b3) - tau_e * (1.0 - math.exp(-t0 * speed))
+        return (i - self._damping * v - s * level) / self.p.J
 
     def step(self, h: float, i: float) -> None:
         """Advance by h seconds with current i applied."""

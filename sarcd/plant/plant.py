@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -38,6 +39,7 @@ class Plant:
         self.time = 0.0
         self._carry = 0.0
         self.current = 0.0
+        self._rad_per_count = params.encoder.rad_per_count
 
     def limit(self, current: float) -> float:
         lim = self.p.current_limit
@@ -54,11 +56,12 @@ class Plant:
         total = duration + self._carry
         n = int(total / self.h + 1e-9)
         self._carry = total - n * self.h
-        motor, tracker, enc = self.motor, self.tracker, self.p.encoder
-        step, update, h = motor.step, tracker.update, self.h
-        for _ in range(n):
+        motor, tracker, h = self.motor, self.tracker, self.h
+        step, update, res = motor.step, tracker.update, self._rad_per_count
+        floor = math.floor
+        for _ in range(n):  # 20,000 a second in the emulator: counts() inlined
             step(h, i)
-            update(counts(enc, motor.q), h)
+            update(floor(motor.q / res), h)
         self.time += n * h
 
     def feedback(self) -> Feedback:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import copy
 import errno
 import os
 import secrets
@@ -45,9 +44,13 @@ class DropOwnEchoes(can.BusABC):
         self.channel_info = inner.channel_info
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        tagged = copy.copy(msg)
-        tagged.channel = self.token
-        self.inner.send(tagged, timeout)
+        # Tagged for the send only, the caller's message given back as it was (no copy: this
+        # runs for every frame of every cycle).
+        channel, msg.channel = msg.channel, self.token
+        try:
+            self.inner.send(msg, timeout)
+        finally:
+            msg.channel = channel
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         deadline = None if timeout is None else time.monotonic() + timeout

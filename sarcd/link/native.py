@@ -41,6 +41,10 @@ class NativeLink(Link):
         self._sync_id = self._codec["Sync"].frame_id(BROADCAST)
         for codec in self._codec.values():  # the first call pays for lazy set-up: not in a cycle
             codec.decode(codec.encode({s.name: _in_range(s) for s in codec.signals}))
+        # The Sync of each counter value, encoded once: a cycle sends one.
+        self._syncs = [can.Message(arbitration_id=self._sync_id, is_extended_id=False,
+                                   data=self._codec["Sync"].encode({"Counter": c}))
+                       for c in range(256)]
 
     def frames(self) -> list[FrameSpec]:
         return native_frames(self.proto, self.nodes, self.status_rate_hz)
@@ -48,9 +52,11 @@ class NativeLink(Link):
     # -- frames out -----------------------------------------------------------------------
     def _send(self, can_id: int, name: str, values: Mapping[str, float]) -> None:
         data = self._codec[name].encode(values)
+        self._put(can.Message(arbitration_id=can_id, data=data, is_extended_id=False), name)
+
+    def _put(self, msg: can.Message, name: str) -> None:
         try:
-            self.bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False),
-                          timeout=self.send_timeout)
+            self.bus.send(msg, timeout=self.send_timeout)
         except can.CanError as exc:  # e.g. ENOBUFS: counted and survived
             self.send_errors += 1
             self.warn("send", "send %s failed: %s", name, exc)
@@ -62,7 +68,7 @@ class NativeLink(Link):
 
     def start_cycle(self, k: int) -> None:
         self._counter = k & 0xFF
-        self._send(self._sync_id, "Sync", {"Counter": self._counter})
+        self._put(self._syncs[self._counter], "Sync")
 
     def command(self, node: int, current: float, enable: bool) -> None:
         if enable:

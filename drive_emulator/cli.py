@@ -19,7 +19,7 @@ import yaml
 from drive_emulator.bank import DriveBank
 from drive_emulator.config import PROFILES, DriveProfile, EmulatorConfig, check_nodes, drives_of
 from drive_emulator.faults import FaultConfig
-from drive_emulator.node import DriveNode
+from drive_emulator.node import DriveNode, receive_ids
 from drive_emulator.profiles import serve_profile
 from sarcd import config, rt
 from sarcd.bus import BusOpenError, open_bus
@@ -32,6 +32,7 @@ from sarcd.cli.common import (
     realtime_from_flags,
     setup_logging,
 )
+from sarcd.protocol import Protocol
 from sarcd.schema import ConfigError, as_dict
 
 log = logging.getLogger("drive-emulator")
@@ -101,8 +102,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.nodes is not None and len(set(args.nodes)) != len(args.nodes):
         log.error("--nodes: a node id given twice")
         return EXIT_USAGE
+    # The native drives' frames only (kernel filters on SocketCAN): other traffic on the bus
+    # never wakes the emulator, as a real drive's acceptance filter keeps it from its CPU.
+    ids = receive_ids(Protocol(), [d.bus.node_id for d in drives]) \
+        if cfg.profile.kind == "native" else None
     try:
-        bus = open_bus(cfg.bus)
+        bus = open_bus(cfg.bus, ids)
     except BusOpenError as exc:
         log.error("%s", exc)
         return EXIT_RUNTIME

@@ -12,7 +12,7 @@ import heapq
 import logging
 import time
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import can
 
@@ -29,6 +29,11 @@ DISABLED, ENABLED, FAULT = DriveState.Disabled, DriveState.Enabled, DriveState.F
 FAULT_NONE, FAULT_TIMEOUT, FAULT_OVERCURRENT, FAULT_ENCODER = (
     DriveFault.NoFault, DriveFault.CommandTimeout, DriveFault.OverCurrent, DriveFault.EncoderError)
 SYNC_EVERY_NODE = 0  # the node field of the one Sync that serves every drive
+
+
+def receive_ids(proto: Protocol, nodes: Sequence[int]) -> list[int]:
+    """Every DBC frame of these nodes, and the one Sync of every node: what drives receive."""
+    return sorted({codec.frame_id(n) for codec in proto.messages.values() for n in nodes})
 
 
 class DriveNode:

@@ -124,13 +124,23 @@ def run_once(bus: rig.Bus, rate: float, duration: float, junk_rate: float | None
             "faults": s["faults"], "rms_error_half": s.get("rms_error_half"), "junk": junk}
 
 
-def bring_up_vcan() -> bool:
-    """vcan0 as tests/vcan/inside.sh makes it, where the kernel has the module (the guest)."""
+def bring_up_vcan() -> None:
+    """vcan0 as tests/vcan/inside.sh makes it, where the kernel has the module (the guest);
+    elsewhere the first step fails and the run goes to udp_multicast."""
     if os.geteuid() != 0:
+        return
+    for cmd in (["modprobe", "vcan"], ["ip", "link", "add", "dev", "vcan0", "type", "vcan"],
+                ["ip", "link", "set", "up", "vcan0"]):
+        if subprocess.run(cmd, capture_output=True).returncode != 0:
+            return
+
+
+def in_emulated_guest() -> bool:
+    """The vcan guest of tests/vcan (virtme-ng, software emulation, ~10x slower)."""
+    try:
+        return "virtme" in Path("/proc/cmdline").read_text()
+    except OSError:
         return False
-    steps = (["modprobe", "vcan"], ["ip", "link", "add", "dev", "vcan0", "type", "vcan"],
-             ["ip", "link", "set", "up", "vcan0"])
-    return all(subprocess.run(cmd, capture_output=True).returncode == 0 for cmd in steps)
 
 
 def main() -> int:
@@ -150,9 +160,9 @@ def main() -> int:
     if load > 100.0 * MAX_JUNK_SHARE:
         sys.exit(f"bench/junk_flood.py: {args.junk_rate:g} junk frames/s take up to {load:.0f} % "
                  f"of {BITRATE} bit/s, above a fifth")
-    guest = False
+    guest = in_emulated_guest()
     if not rig.have_vcan():
-        guest = bring_up_vcan()
+        bring_up_vcan()
     use_vcan = rig.have_vcan()
     if not use_vcan and os.environ.get(rig.INSIDE_ENV) != "1":
         if not rig.can_netns():
@@ -163,8 +173,9 @@ def main() -> int:
         rig.prepare_private_namespace()
     bus = rig.VCAN if use_vcan else rig.UDP
     floor = measure(5.0, 1.0 / args.rate)
-    print(f"floor at {args.rate:g} Hz: {floor['over_period_pct']:.2f} % wake-ups later than a "
-          f"period; junk {args.junk_rate:g} frames/s, up to {load:.1f} % of the bus")
+    print(f"{bus.interface}{' in the emulated guest' if guest else ''}: floor at {args.rate:g} "
+          f"Hz {floor['over_period_pct']:.2f} % wake-ups later than a period; junk "
+          f"{args.junk_rate:g} frames/s, up to {load:.1f} % of the bus")
     runs: list[dict] = []
     for i in range(args.repeat):
         pair = {}

@@ -181,7 +181,8 @@ def main() -> int:
         pair = {}
         for name, junk in (("quiet", None), ("flooded", args.junk_rate)):
             row = run_once(bus, args.rate, args.duration, junk, args.seed + i,
-                           Path(args.json).with_name(f"{Path(args.json).stem}-{name}"), guest)
+                           Path(args.json).resolve().with_name(f"{Path(args.json).stem}-{name}"),
+                           guest)
             pair[name] = row
             print(f"{name}: overruns {row['overrun_pct']:.2f} %, missed {row['missed_feedback']},"
                   f" latency p99 {row['latency_us']['p99']:.0f} us, sarcd CPU "

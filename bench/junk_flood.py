@@ -161,6 +161,8 @@ def main() -> int:
         sys.exit(f"bench/junk_flood.py: {args.junk_rate:g} junk frames/s take up to {load:.0f} % "
                  f"of {BITRATE} bit/s, above a fifth")
     guest = in_emulated_guest()
+    if guest:  # starting a process there took over sarc-rig's 90 s on a loaded host
+        rig.START_TIMEOUT_S = 600.0
     if not rig.have_vcan():
         bring_up_vcan()
     use_vcan = rig.have_vcan()

@@ -16,20 +16,29 @@ SELECTION=(
   'sarcd.daemon.core.xǁDaemonǁapply_reload__*' 'sarcd.daemon.core.xǁDaemonǁtrip__*'
   'sarcd.daemon.core.xǁDaemonǁcycle__*' 'sarcd.daemon.core.xǁDaemonǁrun__*'
   'sarcd.daemon.core.xǁDaemonǁshutdown__*'
+  'sarcd.daemon.core.xǁDaemonǁsend_status__*' 'sarcd.daemon.core.xǁDaemonǁ_set_state__*'
+  'sarcd.daemon.axis.xǁAxisǁ__init____*'
   'sarcd.daemon.axis.xǁAxisǁupdate__*' 'sarcd.daemon.axis.xǁAxisǁplausible__*'
-  'sarcd.daemon.axis.xǁAxisǁreconfigure__*'
+  'sarcd.daemon.axis.xǁAxisǁreconfigure__*' 'sarcd.daemon.axis.xǁAxisǁsummary__*'
   'sarcd.link.native.xǁNativeLinkǁcollect__*' 'sarcd.link.native.xǁNativeLinkǁ_classify__*'
+  'sarcd.link.native.xǁNativeLinkǁ_sample__*' 'sarcd.link.native.xǁNativeLinkǁ_send__*'
   'sarcd.link.native.xǁNativeLinkǁcommand__*' 'sarcd.link.native.xǁNativeLinkǁdisarm__*'
-  'sarcd.link.native.xǁNativeLinkǁarm__*'
-  'sarcd.loop.xǁDeadlinesǁ*'
+  'sarcd.link.native.xǁNativeLinkǁarm__*' 'sarcd.link.native.xǁNativeLinkǁstart_cycle__*'
+  'sarcd.link.native.xǁNativeLinkǁheartbeat__*' 'sarcd.link.native.xǁNativeLinkǁframes__*'
+  'sarcd.link.native.x_native_frames__*'
+  'sarcd.loop.xǁDeadlinesǁ*' 'sarcd.loop.xǁRateLimitedLogǁwarn__*'
   'sarcd.control.sarc.xǁSarcControllerǁstep__*' 'sarcd.control.pd.xǁPDControllerǁstep__*'
   'drive_emulator.node.xǁDriveNodeǁhandle__*' 'drive_emulator.node.xǁDriveNodeǁon_command__*'
   'drive_emulator.node.xǁDriveNodeǁtrip__*' 'drive_emulator.node.xǁDriveNodeǁtick__*'
   'drive_emulator.node.xǁDriveNodeǁoutput_current__*'
+  'drive_emulator.node.xǁDriveNodeǁsend_feedback__*'
+  'drive_emulator.node.xǁDriveNodeǁadvance_to__*'
+  'drive_emulator.node.xǁDriveNodeǁflush_delayed__*'
 )
 [ $# -gt 0 ] && SELECTION=("$@")
+mkdir -p mutants
 start=$(date +%s)
-.venv/bin/mutmut run "${SELECTION[@]}" > mutants/run.log 2>&1 || true
+.venv/bin/mutmut run --max-children 2 "${SELECTION[@]}" > mutants/run.log 2>&1 || true
 .venv/bin/python - "$(( $(date +%s) - start ))" "${SELECTION[@]}" <<'PY'
 import fnmatch, subprocess, sys
 secs, globs = sys.argv[1], sys.argv[2:]

@@ -1,0 +1,129 @@
+"""One axis's feedback checks and counters, exactly (sarcd/daemon/axis.py): no bus, no clock.
+
+``Axis.plausible`` is what stands between a corrupted frame and the law: a velocity above
+``max_velocity``, or a position step longer than ``max_velocity`` could travel since the last
+good sample (plus two counts of quantisation), is held like a missed feedback. These tests sit
+on each boundary and one step past it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from sarcd.daemon.axis import Axis, AxisFaultError
+from sarcd.daemon.settings import AxisConfig
+from sarcd.link.base import Sample
+
+PERIOD = 1 / 250
+CPR = 16384
+COUNT = 2 * math.pi / CPR  # one encoder count, rad
+VMAX = 200.0
+
+
+def axis(max_missed: int = 5, **cfg: float) -> tuple[Axis, list[tuple]]:
+    warnings: list[tuple] = []
+    given = {"counts_per_rev": CPR, "max_velocity": VMAX, **cfg}
+    a = Axis(AxisConfig(**given), PERIOD, max_missed, None, lambda *args: warnings.append(args))
+    return a, warnings
+
+
+def at(q: float, qdot: float = 0.0) -> Sample:
+    return Sample(q, qdot, 0.0, True)
+
+
+def reach(steps: int) -> float:
+    """How far a good sample may move in ``steps`` cycles: the axis's own bound, as specified."""
+    return VMAX * steps * PERIOD + 2 * COUNT
+
+
+@pytest.mark.parametrize("qdot", [VMAX, -VMAX, 0.0])
+def test_a_velocity_up_to_max_velocity_is_plausible(qdot: float) -> None:
+    a, _ = axis()
+    assert a.plausible(0, at(0.0, qdot))
+
+
+@pytest.mark.parametrize("qdot", [math.nextafter(VMAX, math.inf), -math.nextafter(VMAX, math.inf),
+                                  2 * VMAX, math.inf, -math.inf])
+def test_a_velocity_past_max_velocity_is_not(qdot: float) -> None:
+    a, _ = axis()
+    assert not a.plausible(0, at(0.0, qdot))
+
+
+def test_the_first_sample_may_be_anywhere() -> None:
+    a, _ = axis()
+    assert a.plausible(7, at(1e6)) and a.plausible(7, at(-1e6))
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+@pytest.mark.parametrize("k0,k", [(0, 1), (10, 13), (250, 251), (3, 40)])
+def test_a_step_exactly_at_the_reach_passes_and_one_count_more_does_not(
+        sign: float, k0: int, k: int) -> None:
+    a, _ = axis()
+    a.last_good = (k0, 0.0)
+    assert a.plausible(k, at(sign * reach(k - k0)))
+    assert not a.plausible(k, at(sign * (reach(k - k0) + COUNT)))
+    assert not a.plausible(k, at(sign * (reach(k - k0) + 0.5 * COUNT)))
+
+
+def test_the_reach_is_two_counts_beyond_max_velocity_travel() -> None:
+    """The slack is two counts: a still motor whose reading moves by two counts is fine, by
+    three it is not (a third count of slack would pass a corrupted low bit)."""
+    b, _ = axis(max_velocity=1e-9)
+    b.last_good = (5, 1.0)
+    assert b.plausible(6, at(1.0 + 2 * COUNT)) and b.plausible(6, at(1.0 - 2 * COUNT))
+    assert not b.plausible(6, at(1.0 + 3 * COUNT)) and not b.plausible(6, at(1.0 - 3 * COUNT))
+
+
+def test_the_reach_follows_the_encoder_resolution() -> None:
+    coarse = Axis(AxisConfig(counts_per_rev=1024, max_velocity=1e-9), PERIOD, 5, None,
+                  lambda *a: None)
+    coarse.last_good = (0, 0.0)
+    count = 2 * math.pi / 1024
+    assert coarse.plausible(1, at(2 * count)) and not coarse.plausible(1, at(2.5 * count))
+
+
+def test_update_counts_every_cycle_and_holds_on_a_miss() -> None:
+    a, warnings = axis()
+    cur = []
+    for k in range(4):
+        cur.append(a.update(k, k * PERIOD, at(0.0)))
+    assert all(fresh for _, fresh in cur)
+    held = a.update(4, 4 * PERIOD, None)
+    assert held == (cur[-1][0], False)
+    assert a.cycles == 5 and a.missed_feedback == 1 and a.consecutive_missed == 1
+    assert a.summary()["cycles"] == 5 and a.summary()["missed_feedback"] == 1
+    assert warnings == [("missed1", "node %d: no feedback for cycle %d, holding %.3f A", 1, 4,
+                         cur[-1][0])]
+    a.update(5, 5 * PERIOD, at(0.0))
+    assert a.consecutive_missed == 0 and a.cycles == 6 and a.summary()["cycles"] == 6
+
+
+def test_an_implausible_sample_is_held_counted_and_not_taken_as_the_last_good() -> None:
+    a, warnings = axis(node_id=3)
+    current, _ = a.update(0, 0.0, at(0.0))
+    assert a.last_good == (0, 0.0)
+    assert a.update(1, PERIOD, at(5.0)) == (current, False)  # 5 rad in 4 ms: 1250 rad/s
+    assert a.last_good == (0, 0.0) and a.bad_frames == {"implausible": 1}
+    assert warnings[-1][0] == "implausible3" and warnings[-1][2:4] == (3, 1)
+    # Judged against the last good sample, two cycles back now.
+    assert a.update(2, 2 * PERIOD, at(reach(2)))[1] is True
+    assert a.last_good == (2, reach(2)) and a.consecutive_bad == 0
+
+
+def test_max_missed_in_a_row_trip_with_the_count_in_the_detail() -> None:
+    a, _ = axis(max_missed=3)
+    a.update(0, 0.0, at(0.0))
+    a.update(1, PERIOD, None)
+    a.update(2, 2 * PERIOD, None)
+    with pytest.raises(AxisFaultError) as info:
+        a.update(3, 3 * PERIOD, None)
+    assert (info.value.kind, info.value.detail) == ("FeedbackLost", "3 cycles without feedback")
+    b, _ = axis(max_missed=2)
+    b.update(0, 0.0, at(0.0))
+    b.update(1, PERIOD, at(9.0))
+    with pytest.raises(AxisFaultError) as info:
+        b.update(2, 2 * PERIOD, at(9.0))
+    assert (info.value.kind, info.value.detail) == ("BadFeedback",
+                                                    "2 implausible feedbacks in a row")

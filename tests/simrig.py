@@ -1,4 +1,4 @@
-"""Simulated-time rig: sarcd's Daemon and the emulator's DriveNode on one simulated timeline.
+"""Simulated-time rig: sarcd's Daemon and the emulator's DriveNodes on one simulated timeline.
 
 The threaded rig (tests/harness.py) shares the GIL and the wall clock with whatever else the
 machine runs, so its counts carry the scheduler's noise: on a busy machine a 2 % drop test
@@ -53,8 +53,8 @@ class _DriveSide:
 class SimBus(can.BusABC):
     """sarcd's bus, and the timeline: the drive node, the wire, scheduled actions, a log."""
 
-    def __init__(self, emulator: EmulatorConfig | None = None, latency: float = LATENCY,
-                 tick: float = TICK, mute_until: float = 0.0,
+    def __init__(self, emulator: EmulatorConfig | list[EmulatorConfig] | None = None,
+                 latency: float = LATENCY, tick: float = TICK, mute_until: float = 0.0,
                  gone_at: float | None = None) -> None:
         self.t = 0.0
         self.mute_until = mute_until  # a drive still booting: it hears, says nothing
@@ -64,8 +64,10 @@ class SimBus(can.BusABC):
         self._seq = itertools.count()
         self.inbox: list[can.Message] = []  # delivered to sarcd, not yet received
         self.log: list[tuple[float, str, can.Message]] = []  # (time, sender, frame)
-        self.node = DriveNode(_DriveSide(self), emulator or EmulatorConfig(),
-                              clock=lambda: self.t)
+        # One drive per configuration (one per axis), all on this one bus and timeline.
+        emus = emulator if isinstance(emulator, list) else [emulator or EmulatorConfig()]
+        self.nodes = [DriveNode(_DriveSide(self), e, clock=lambda: self.t) for e in emus]
+        self.node = self.nodes[0]
         self.next_tick = 0.0
         # Extra time lost in each of sarcd's sleeps, from the sleep's start time: a frozen
         # process, while the drive and the wire go on.
@@ -101,10 +103,7 @@ class SimBus(can.BusABC):
         self.post("other", msg)
 
     def _next_drive_time(self) -> float:
-        t = self.next_tick
-        if self.node.pending:
-            t = min(t, self.node.pending[0][0])
-        return t
+        return min([self.next_tick] + [n.pending[0][0] for n in self.nodes if n.pending])
 
     def advance_to(self, target: float) -> None:
         """Run the drive, the wire and the actions up to ``target``; sarcd's inbox fills as
@@ -119,13 +118,15 @@ class SimBus(can.BusABC):
             if t_ev <= t_drive:
                 ev = heapq.heappop(self.events)
                 if ev.to == "drive":
-                    self.node.handle(ev.item, self.t)
+                    for node in self.nodes:
+                        node.handle(ev.item, self.t)
                 elif ev.to == "sarcd":
                     self.inbox.append(ev.item)
                 else:
                     ev.item()
             else:
-                self.node.tick(self.t)
+                for node in self.nodes:
+                    node.tick(self.t)
                 if self.t >= self.next_tick:
                     self.next_tick = self.t + self.tick_period
         self.t = max(self.t, target)
@@ -153,6 +154,16 @@ class SimBus(can.BusABC):
         return self.recv(timeout), False
 
     # -- what happened ----------------------------------------------------------------------
+    def node_frames(self) -> list[tuple[str, int, dict[str, float]]]:
+        """Every decodable frame sent, in order, as (name, node, values)."""
+        out = []
+        for _t, _who, msg in self.log:
+            try:
+                out.append(PROTO.decode(msg.arbitration_id, bytes(msg.data)))
+            except ValueError:
+                continue
+        return out
+
     def frames(self, sender: str | None = None) -> list[Frame]:
         """Every decodable frame sent (by ``sender`` if given), in order, with its time."""
         out = []
@@ -176,6 +187,7 @@ class Run:
     daemon: Daemon
     bus: SimBus
     healthy: int = 0  # cycles that fed the service watchdog
+    drives: list[DriveNode] = field(default_factory=list)  # every drive, by axis
 
 
 def sim_config(rate_hz: float = 250.0, **loop: float) -> DaemonConfig:
@@ -188,7 +200,7 @@ def run(cfg: DaemonConfig | None = None, faults: FaultConfig | None = None,
         duration: float = 2.0, stall: Callable[[float], float] | None = None,
         before: Callable[[SimBus, DriveNode], None] | None = None,
         during: Callable[[Daemon, SimBus], None] | None = None,
-        emulator: EmulatorConfig | None = None, mute_until: float = 0.0,
+        emulator: EmulatorConfig | list[EmulatorConfig] | None = None, mute_until: float = 0.0,
         gone_at: float | None = None, **daemon_kw) -> Run:
     """One run of sarcd against the emulated drive on the simulated timeline.
 
@@ -197,8 +209,9 @@ def run(cfg: DaemonConfig | None = None, faults: FaultConfig | None = None,
     ``mute_until`` keeps the drive silent until then; ``gone_at`` takes the interface away.
     """
     emu = emulator or EmulatorConfig()
-    if faults is not None:
-        emu = replace(emu, faults=faults)
+    if faults is not None:  # the first drive's (give each drive its own in ``emulator``)
+        emu = [replace(emu[0], faults=faults), *emu[1:]] if isinstance(emu, list) else \
+            replace(emu, faults=faults)
     bus = SimBus(emu, mute_until=mute_until, gone_at=gone_at)
     if stall is not None:
         bus.stall = stall
@@ -216,4 +229,4 @@ def run(cfg: DaemonConfig | None = None, faults: FaultConfig | None = None,
     rc = d.run(duration=duration)
     bus.advance(10 * bus.latency + TICK)  # the last frames land and the drive handles them
     bus.shutdown()  # nothing to release; its log stays readable
-    return Run(rc, d.summary(), bus.frames(), bus.node, d, bus, healthy[0])
+    return Run(rc, d.summary(), bus.frames(), bus.node, d, bus, healthy[0], bus.nodes)

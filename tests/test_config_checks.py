@@ -3,6 +3,7 @@ may change. Exact messages: they are what an operator reads."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 import pytest
@@ -65,3 +66,21 @@ def test_reload_refuses_what_needs_a_restart_and_says_which() -> None:
     with pytest.raises(ReloadError) as info:
         reload_changes(cfg, started)
     assert str(info.value) == "sarc.initial changed; initial estimates apply only at start"
+
+
+def test_the_refusal_counts_the_axes() -> None:
+    from sarcd.daemon.settings import INHERITED, AxisConfig
+
+    base = at_rate(DaemonConfig(), 1500.0)
+    ax = {k: getattr(base, k) for k in INHERITED}
+    two = replace(base, axes=(AxisConfig(node_id=1, **ax), AxisConfig(node_id=2, **ax)))
+    load = bus_load_pct(two)
+    assert load == pytest.approx(2 * bus_load_pct(base) - 100 * 65 * 1500 / 1e6)  # one Sync
+    with pytest.raises(ConfigError) as info:
+        check(two, "f.yaml")
+    assert str(info.value) == (
+        f"f.yaml: loop.rate_hz: 2 axes at 1500 Hz need up to {load:.0f}% of 1000000 bit/s, "
+        "above bus.max_load_pct 80%; lower the rate, drive fewer axes or raise the bitrate")
+    check(replace(two, bus=replace(two.bus, max_load_pct=load)), "f.yaml")
+    with pytest.raises(ConfigError):
+        check(replace(two, bus=replace(two.bus, max_load_pct=math.nextafter(load, 0))), "f.yaml")

@@ -17,10 +17,13 @@ from dataclasses import replace
 import can
 import pytest
 
+from drive_emulator.config import EmulatorConfig
 from drive_emulator.faults import FaultConfig
 from drive_emulator.node import FAULT as DRIVE_FAULT
 from sarcd import config, sim
-from sarcd.daemon import Daemon, StartupError
+from sarcd.config import BusConfig
+from sarcd.daemon import Daemon, DaemonConfig, StartupError
+from sarcd.daemon.settings import INHERITED, AxisConfig
 from tests.busrig import commands, cycles, from_last_sync, off
 from tests.conftest import run_summary
 from tests.harness import PROTO
@@ -430,3 +433,129 @@ def test_no_drive_is_a_startup_error_after_the_timeout() -> None:
     assert 0.2 * RATE + 1 <= len(syncs) <= 0.2 * RATE + 2  # until just past the timeout
     cmds = commands(frames)
     assert len(cmds) == 2 and all(off(c) for c in cmds)  # start-up and shutdown: never enabled
+
+
+# -- two axes on one bus: per-axis counters and the words that name the axis ------------------
+
+def two_axes(rate: float = RATE, **loop: float) -> DaemonConfig:
+    base = sim_config(rate, **loop)
+    ax = {k: getattr(base, k) for k in INHERITED}
+    return replace(base, axes=(AxisConfig(node_id=1, **ax), AxisConfig(node_id=2, **ax)))
+
+
+def two_drives(second: FaultConfig | None = None) -> list[EmulatorConfig]:
+    return [EmulatorConfig(bus=replace(BusConfig(), node_id=1)),
+            EmulatorConfig(bus=replace(BusConfig(), node_id=2),
+                           faults=second or FaultConfig())]
+
+
+def test_a_fault_on_axis_two_names_its_node_and_stops_both(
+        caplog: pytest.LogCaptureFixture) -> None:
+    with caplog.at_level(logging.ERROR, logger="sarcd"):
+        r = run(two_axes(), emulator=two_drives(FaultConfig(fault_at_s=0.8,
+                                                            fault_kind="OverCurrent")))
+    s = r.summary
+    assert r.rc == 1 and s["faults"] == {"DriveFault": 1} and s["fault_node"] == 2
+    assert [m.getMessage() for m in caplog.records] == [
+        "fault DriveFault on node 2: feedback carries the drive's fault bit; commanding zero "
+        "current and disabling every drive"]
+    assert s["axes"]["1"]["fault"] is None and s["axes"]["2"]["fault"] == "DriveFault"
+    # Each axis counts the cycles it ran, the loop's: no more, no less.
+    assert s["axes"]["1"]["cycles"] == s["axes"]["2"]["cycles"] == s["cycles"] > 0.8 * RATE
+    cmds = [(node, v) for name, node, v in r.bus.node_frames() if name == "CurrentCommand"]
+    first_off = next(i for i, (_, v) in enumerate(cmds) if i > 2 and v["Enable"] == 0)
+    assert {n for n, _ in cmds[first_off:]} == {1, 2} and all(off(v) for _, v in
+                                                             cmds[first_off:])
+    assert [d.state for d in r.drives] == [0, 0]
+
+
+def test_each_axis_counts_its_own_misses_under_its_own_warning(
+        caplog: pytest.LogCaptureFixture) -> None:
+    with caplog.at_level(logging.WARNING, logger="sarcd"):
+        r = run(two_axes(max_missed_feedback=25),
+                emulator=two_drives(FaultConfig(drop_fraction=0.05, seed=3)), duration=2.0)
+    s = r.summary
+    dropped = r.drives[1].inject.injected["dropped"]
+    assert r.rc == 0 and dropped >= 10
+    assert s["axes"]["1"]["missed_feedback"] == 0 and s["axes"]["2"]["missed_feedback"] == dropped
+    assert s["missed_feedback"] == dropped
+    assert s["axes"]["1"]["cycles"] == s["axes"]["2"]["cycles"] == s["cycles"] == 2.0 * RATE + 1
+    lines = [m.getMessage() for m in caplog.records]
+    assert lines and all(ln.startswith("node 2: no feedback for cycle ") for ln in lines)
+    assert r.healthy == s["cycles"] - dropped  # a cycle with either axis held pings nothing
+
+
+def test_a_silent_second_drive_is_feedback_lost_on_node_2(
+        caplog: pytest.LogCaptureFixture) -> None:
+    with caplog.at_level(logging.ERROR, logger="sarcd"):
+        r = run(two_axes(), emulator=two_drives(FaultConfig(silent_at_s=0.8, silent_for_s=1.0)))
+    assert r.rc == 1 and r.summary["fault_node"] == 2
+    assert [m.getMessage() for m in caplog.records] == [
+        "fault FeedbackLost on node 2: 5 cycles without feedback; commanding zero current and "
+        "disabling every drive"]
+    assert r.summary["axes"]["2"]["missed_feedback"] == 5
+    assert r.summary["axes"]["1"]["missed_feedback"] == 0
+
+
+def test_the_startup_error_names_every_silent_node() -> None:
+    with pytest.raises(StartupError) as info:
+        run(two_axes(startup_timeout_s=0.2), emulator=two_drives(), mute_until=1e9)
+    assert str(info.value) == "no valid DriveFeedback from nodes 1, 2 in 0.2 s"
+    with pytest.raises(StartupError) as info:  # a second axis configured, its drive absent
+        run(two_axes(startup_timeout_s=0.2), emulator=two_drives()[:1])
+    assert str(info.value) == "no valid DriveFeedback from node 2 in 0.2 s"
+
+
+# -- the figures simulated time makes exact ---------------------------------------------------
+
+# Law and send time between a feedback's arrival and the command's send: chosen a hair under
+# a whole microsecond, so that the 1 us histogram bins show the figure to 1 ppm.
+LAW_TIME = 99.9995e-6
+
+
+def slow_law(d: Daemon, bus: SimBus) -> None:
+    real = d.link.command
+
+    def command(node: int, current: float, enable: bool) -> None:
+        bus.advance(LAW_TIME)
+        real(node, current, enable)
+
+    d.link.command = command
+
+
+def test_the_latency_is_feedback_arrival_to_command_sent() -> None:
+    r = run(sim_config(RATE), during=slow_law, duration=1.0)
+    s = r.summary
+    assert r.rc == 0
+    want = {"p50": 99.0, "p99": 99.0, "max": 100.0, "count": s["cycles"]}
+    assert s["latency_us"] == want and r.daemon.axis(1).latency.summary() == want
+    two = run(two_axes(), emulator=two_drives(), during=slow_law, duration=1.0)
+    # Both commands go out before the latency is taken: each sample waited for two.
+    assert two.summary["latency_us"] == {"p50": 199.0, "p99": 199.0, "max": 200.0,
+                                         "count": 2 * two.summary["cycles"]}
+    assert two.daemon.axis(2).latency.summary()["count"] == two.summary["cycles"]
+
+
+def test_the_non_finite_and_conflict_faults_say_what_was_seen(
+        monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture) -> None:
+    from tests.test_safety_frames import NanEstimateAfter
+
+    def rogue(d: Daemon, bus: SimBus) -> None:
+        bus.at(1.0, lambda: bus.inject(frame("Sync", Counter=3)))
+
+    with caplog.at_level(logging.ERROR, logger="sarcd"):
+        run(sim_config(RATE), during=rogue)
+    sync_id = PROTO["Sync"].frame_id(0)
+    assert [m.getMessage() for m in caplog.records] == [FAULT_LINE.format(
+        "ControllerConflict", f"Sync from another controller (ID 0x{sync_id:X})")]
+    caplog.clear()
+    real = config.make_controller
+    monkeypatch.setattr(config, "make_controller", lambda cfg: NanEstimateAfter(real(cfg), 0.8))
+    with caplog.at_level(logging.ERROR, logger="sarcd"):
+        r = run(sim_config(RATE))
+    (line,) = [m.getMessage() for m in caplog.records]
+    m = re.fullmatch(FAULT_LINE.format("NonFinite", r"law produced current (\S+), estimates "
+                                                    r"(\{.*\})"), line)
+    assert m is not None, line
+    assert math.isfinite(float(m.group(1))) and "'J': nan" in m.group(2)
+    assert r.summary["fault_detail"] == line.split(": ", 1)[1].split("; commanding")[0]

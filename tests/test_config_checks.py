@@ -84,3 +84,47 @@ def test_the_refusal_counts_the_axes() -> None:
     check(replace(two, bus=replace(two.bus, max_load_pct=load)), "f.yaml")
     with pytest.raises(ConfigError):
         check(replace(two, bus=replace(two.bus, max_load_pct=math.nextafter(load, 0))), "f.yaml")
+
+
+def two_axes(cfg: DaemonConfig) -> DaemonConfig:
+    from sarcd.daemon.settings import INHERITED, AxisConfig
+
+    ax = {k: getattr(cfg, k) for k in INHERITED}
+    return replace(cfg, axes=(AxisConfig(node_id=1, **ax), AxisConfig(node_id=2, **ax)))
+
+
+def test_reload_names_each_axis_whose_gains_changed() -> None:
+    cfg = two_axes(DaemonConfig())
+    a1, a2 = cfg.axes
+    first = replace(cfg, axes=(replace(a1, sarc=replace(a1.sarc, K_D=3.0)), a2))
+    assert reload_changes(cfg, first) == ["axes[0].sarc"]
+    both = replace(cfg, sarc=replace(cfg.sarc, K_D=3.0),
+                   axes=(replace(a1, pd=replace(a1.pd, kp=1.0)),
+                         replace(a2, sarc=first.axes[0].sarc)))
+    assert reload_changes(cfg, both) == ["sarc", "axes[0].pd", "axes[1].sarc"]
+    assert reload_changes(cfg, cfg) == []
+
+
+@pytest.mark.parametrize("change,message", [
+    (lambda a: replace(a, counts_per_rev=4096), "axes[1].counts_per_rev changed; that needs a "
+                                                "restart"),
+    (lambda a: replace(a, max_velocity=10.0, counts_per_rev=1024),
+     "axes[1].counts_per_rev, max_velocity changed; that needs a restart"),
+    (lambda a: replace(a, node_id=3), "axes[1].node_id changed; that needs a restart"),
+    (lambda a: replace(a, sarc=replace(a.sarc, initial=replace(a.sarc.initial, J=3.0))),
+     "axes[1].sarc.initial changed; initial estimates apply only at start"),
+])
+def test_reload_refuses_an_axis_change_that_needs_a_restart(change, message: str) -> None:
+    cfg = two_axes(DaemonConfig())
+    new = replace(cfg, axes=(cfg.axes[0], change(cfg.axes[1])))
+    with pytest.raises(ReloadError) as info:
+        reload_changes(cfg, new)
+    assert str(info.value) == message
+
+
+def test_reload_refuses_another_number_of_axes() -> None:
+    cfg = two_axes(DaemonConfig())
+    for new in (replace(cfg, axes=cfg.axes[:1]), replace(cfg, axes=())):
+        with pytest.raises(ReloadError) as info:
+            reload_changes(cfg, new)
+        assert str(info.value) == "axes changed; that needs a restart"

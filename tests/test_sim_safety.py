@@ -559,3 +559,20 @@ def test_the_non_finite_and_conflict_faults_say_what_was_seen(
     assert m is not None, line
     assert math.isfinite(float(m.group(1))) and "'J': nan" in m.group(2)
     assert r.summary["fault_detail"] == line.split(": ", 1)[1].split("; commanding")[0]
+
+
+def test_a_warning_kind_speaks_again_exactly_one_interval_later(
+        caplog: pytest.LogCaptureFixture) -> None:
+    from sarcd.loop import RateLimitedLog
+
+    now = [0.0]
+    log = logging.getLogger("sarcd.test_rate_limit")
+    limited = RateLimitedLog(1.0, lambda: now[0], log)
+    with caplog.at_level(logging.WARNING, logger="sarcd.test_rate_limit"):
+        for t, kind in [(0.0, "a"), (0.5, "a"), (0.5, "b"), (math.nextafter(1.0, 0), "a"),
+                        (1.0, "a"), (1.5, "b"), (2.0, "a"), (2.25, "a"), (3.25, "a")]:
+            now[0] = t
+            limited.warn(kind, "%s at %.2f", kind, t)
+    assert [m.getMessage() for m in caplog.records] == [
+        "a at 0.00", "b at 0.50", "a at 1.00 (2 more since last report)",
+        "b at 1.50", "a at 2.00", "a at 3.25 (1 more since last report)"]

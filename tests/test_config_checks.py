@@ -128,3 +128,20 @@ def test_reload_refuses_another_number_of_axes() -> None:
         with pytest.raises(ReloadError) as info:
             reload_changes(cfg, new)
         assert str(info.value) == "axes changed; that needs a restart"
+
+
+def test_the_native_link_reports_the_frames_the_load_check_counts() -> None:
+    import can
+
+    from sarcd.daemon.settings import link_only_frames
+    from sarcd.link.native import NativeLink
+
+    cfg = two_axes(replace(DaemonConfig(), loop=replace(DaemonConfig().loop, status_rate_hz=20.0)))
+    bus = can.Bus(interface="virtual", channel="test_config_checks_frames")
+    try:
+        link = NativeLink(bus, {1: 16384, 2: 16384}, clock=lambda: 0.0, send_timeout=0.0,
+                          status_rate_hz=20.0, warn=lambda *a: None)
+        assert link.frames() == link_only_frames(cfg)
+        assert [f.rate_hz for f in link.frames() if f.rate_hz] == [20.0, 100.0] * 2
+    finally:
+        bus.shutdown()

@@ -3,10 +3,12 @@
 # the daemon's cycle, safety state machine, reload and configuration checks; the scheduler's
 # deadlines; the SARC and PD steps; the drive node's commands, watchdog and latches. Judged
 # by the deterministic tests only (simulated-time rig, law, scheduler, drive node). Prints the
-# score and every surviving mutant with its diff. Not in CI: 592 mutants took 25 min here.
+# score and every surviving mutant with its diff ("not checked": not run yet). Not in CI: on this
+# shared machine it runs 6-50 mutants a minute, 1755 in all.
 #
 #   bash scripts/mutmut.sh            # the selection below
 #   bash scripts/mutmut.sh 'sarcd.loop.*'   # or any mutmut name globs
+#   bash scripts/mutmut.sh --report [globs]   # the score and survivors of the last runs, no run
 set -euo pipefail
 cd "$(dirname "$0")/.."
 [ -x .venv/bin/mutmut ] || .venv/bin/pip install -q -e '.[test,mutation]'
@@ -35,10 +37,12 @@ SELECTION=(
   'drive_emulator.node.xǁDriveNodeǁadvance_to__*'
   'drive_emulator.node.xǁDriveNodeǁflush_delayed__*'
 )
+report_only=0
+if [ "${1:-}" = --report ]; then report_only=1; shift; fi
 [ $# -gt 0 ] && SELECTION=("$@")
 mkdir -p mutants
 start=$(date +%s)
-.venv/bin/mutmut run --max-children 2 "${SELECTION[@]}" > mutants/run.log 2>&1 || true
+[ $report_only = 1 ] || .venv/bin/mutmut run --max-children 2 "${SELECTION[@]}" > mutants/run.log 2>&1 || true
 .venv/bin/python - "$(( $(date +%s) - start ))" "${SELECTION[@]}" <<'PY'
 import fnmatch, subprocess, sys
 secs, globs = sys.argv[1], sys.argv[2:]
@@ -50,10 +54,12 @@ by = {}
 for n, s in rows:
     by.setdefault(s, []).append(n)
 killed = len(by.get("killed", []))
-print(f"{len(rows)} mutants in {secs} s: " + ", ".join(f"{k} {len(v)}" for k, v in sorted(by.items())))
-print(f"score: {killed}/{len(rows)} killed = {100 * killed / max(len(rows), 1):.1f} %")
+run = len(rows) - len(by.get("not checked", []))
+print(f"{len(rows)} mutants, {run} run, in {secs} s: " +
+      ", ".join(f"{k} {len(v)}" for k, v in sorted(by.items())))
+print(f"score: {killed}/{run} killed = {100 * killed / max(run, 1):.1f} % of those run")
 for s, names in sorted(by.items()):
-    if s == "killed":
+    if s in ("killed", "not checked"):
         continue
     for n in names:
         diff = subprocess.run([".venv/bin/mutmut", "show", n], capture_output=True, text=True).stdout

@@ -100,6 +100,7 @@ def test_a_fault_in_the_drive_heartbeat_alone_trips(code: int, kind: str,
     assert [m.getMessage() for m in caplog.records] == \
         [FAULT_LINE.format(kind, f"drive reports fault code {code}")]
     assert r.summary["drive_status"] == status  # the last DriveStatus sarcd read
+    assert r.summary["fault_node"] == 1  # the link names the node whose heartbeat it was
 
 
 def test_a_fault_heartbeat_before_running_is_only_recorded() -> None:
@@ -576,3 +577,37 @@ def test_a_warning_kind_speaks_again_exactly_one_interval_later(
     assert [m.getMessage() for m in caplog.records] == [
         "a at 0.00", "b at 0.50", "a at 1.00 (2 more since last report)",
         "b at 1.50", "a at 2.00", "a at 3.25 (1 more since last report)"]
+
+
+def test_each_sample_carries_the_drives_enabled_bit() -> None:
+    seen: list[tuple[int, bool]] = []
+
+    def spy(d: Daemon, bus: SimBus) -> None:
+        real = d.link.collect
+
+        def collect(deadline: float):
+            got = real(deadline)
+            seen.extend((d.sched.k, s.enabled) for s in got.values())
+            return got
+
+        d.link.collect = collect
+
+    r = run(sim_config(RATE), during=spy, duration=0.5)
+    assert r.rc == 0 and len(seen) == r.summary["cycles"]
+    # Disabled until the first command reaches it (sent in the first cycle, answered in the
+    # next), then enabled: exactly as the drive's DriveFeedback says.
+    assert seen[0] == (0, False) and all(e is True for _, e in seen[1:])
+    fb = [f.values["Enabled"] for f in r.frames if f.name == "DriveFeedback"]
+    assert [int(e) for _, e in seen] == fb[:len(seen)]
+
+
+def test_a_held_axis_does_not_hide_the_next_axis_latency() -> None:
+    r = run(two_axes(max_missed_feedback=25), faults=FaultConfig(drop_fraction=0.05, seed=3),
+            emulator=two_drives(), during=slow_law, duration=1.0)
+    s = r.summary
+    dropped = r.drives[0].inject.injected["dropped"]
+    assert r.rc == 0 and dropped >= 5 and s["axes"]["1"]["missed_feedback"] == dropped
+    first, second = (r.daemon.axis(n).latency.summary()["count"] for n in (1, 2))
+    assert (first, second) == (s["cycles"] - dropped, s["cycles"])
+    assert s["latency_us"]["count"] == first + second
+    assert r.healthy == s["cycles"] - dropped

@@ -509,9 +509,9 @@ def test_the_startup_error_names_every_silent_node() -> None:
 
 # -- the figures simulated time makes exact ---------------------------------------------------
 
-# Law and send time between a feedback's arrival and the command's send: chosen a hair under
-# a whole microsecond, so that the 1 us histogram bins show the figure to 1 ppm.
-LAW_TIME = 99.9995e-6
+# Law and send time between a feedback's arrival and the command's send: 0.5 ppm under 100 us,
+# so that the 1 us histogram bins tell the figure from one 1 ppm too large.
+LAW_TIME = 99.99995e-6
 
 
 def slow_law(d: Daemon, bus: SimBus) -> None:

@@ -611,3 +611,19 @@ def test_a_held_axis_does_not_hide_the_next_axis_latency() -> None:
     assert (first, second) == (s["cycles"] - dropped, s["cycles"])
     assert s["latency_us"]["count"] == first + second
     assert r.healthy == s["cycles"] - dropped
+
+
+def test_the_telemetry_carries_the_tracking_error_and_rho() -> None:
+    r = run(sim_config(RATE), duration=2.0)
+    tele = [f for f in r.frames if f.name == "ControllerTelemetry" and f.t > 1.0]
+    effort = [f for f in r.frames if f.name == "ControllerEffort"]
+    rms = r.summary["rms_error_last_1s"]
+    # Each 0.1 s period's RMS of q - qd over the settled second: near the summary's RMS; a sum
+    # q + qd would be the position itself, tens of thousands of times larger.
+    assert len(tele) >= 9 and all(0.1 * rms < f.values["ErrorRms"] < 10 * rms for f in tele)
+    rho = r.daemon.axes[0].rho
+    assert rho > 0.1 and effort[-1].values["RhoHat"] == pytest.approx(rho, abs=1e-3)
+    pd_cfg = replace(sim_config(RATE), controller="pd")
+    pd_run = run(pd_cfg, duration=0.5)  # PD has no rho^: its NaN is sent, and kept, as 0
+    assert pd_run.rc == 0 and pd_run.daemon.axes[0].rho == 0.0
+    assert {f.values["RhoHat"] for f in pd_run.frames if f.name == "ControllerEffort"} == {0.0}

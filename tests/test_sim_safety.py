@@ -627,3 +627,12 @@ def test_the_telemetry_carries_the_tracking_error_and_rho() -> None:
     pd_run = run(pd_cfg, duration=0.5)  # PD has no rho^: its NaN is sent, and kept, as 0
     assert pd_run.rc == 0 and pd_run.daemon.axes[0].rho == 0.0
     assert {f.values["RhoHat"] for f in pd_run.frames if f.name == "ControllerEffort"} == {0.0}
+
+
+def test_the_record_holds_each_cycles_feedback() -> None:
+    r = run(sim_config(RATE), duration=1.0)
+    cols = r.daemon.recorder.columns()
+    fb = [f.values for f in r.frames if f.name == "DriveFeedback"]
+    n = r.summary["cycles"]
+    assert len(cols["qdot"]) == n and len(fb) >= n
+    assert list(cols["qdot"]) == [v["Velocity"] for v in fb[:n]]  # the drive's own estimate

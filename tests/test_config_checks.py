@@ -3,6 +3,7 @@ may change. Exact messages: they are what an operator reads."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 import pytest
@@ -65,3 +66,82 @@ def test_reload_refuses_what_needs_a_restart_and_says_which() -> None:
     with pytest.raises(ReloadError) as info:
         reload_changes(cfg, started)
     assert str(info.value) == "sarc.initial changed; initial estimates apply only at start"
+
+
+def test_the_refusal_counts_the_axes() -> None:
+    from sarcd.daemon.settings import INHERITED, AxisConfig
+
+    base = at_rate(DaemonConfig(), 1500.0)
+    ax = {k: getattr(base, k) for k in INHERITED}
+    two = replace(base, axes=(AxisConfig(node_id=1, **ax), AxisConfig(node_id=2, **ax)))
+    load = bus_load_pct(two)
+    assert load == pytest.approx(2 * bus_load_pct(base) - 100 * 65 * 1500 / 1e6)  # one Sync
+    with pytest.raises(ConfigError) as info:
+        check(two, "f.yaml")
+    assert str(info.value) == (
+        f"f.yaml: loop.rate_hz: 2 axes at 1500 Hz need up to {load:.0f}% of 1000000 bit/s, "
+        "above bus.max_load_pct 80%; lower the rate, drive fewer axes or raise the bitrate")
+    check(replace(two, bus=replace(two.bus, max_load_pct=load)), "f.yaml")
+    with pytest.raises(ConfigError):
+        check(replace(two, bus=replace(two.bus, max_load_pct=math.nextafter(load, 0))), "f.yaml")
+
+
+def two_axes(cfg: DaemonConfig) -> DaemonConfig:
+    from sarcd.daemon.settings import INHERITED, AxisConfig
+
+    ax = {k: getattr(cfg, k) for k in INHERITED}
+    return replace(cfg, axes=(AxisConfig(node_id=1, **ax), AxisConfig(node_id=2, **ax)))
+
+
+def test_reload_names_each_axis_whose_gains_changed() -> None:
+    cfg = two_axes(DaemonConfig())
+    a1, a2 = cfg.axes
+    first = replace(cfg, axes=(replace(a1, sarc=replace(a1.sarc, K_D=3.0)), a2))
+    assert reload_changes(cfg, first) == ["axes[0].sarc"]
+    both = replace(cfg, sarc=replace(cfg.sarc, K_D=3.0),
+                   axes=(replace(a1, pd=replace(a1.pd, kp=1.0)),
+                         replace(a2, sarc=first.axes[0].sarc)))
+    assert reload_changes(cfg, both) == ["sarc", "axes[0].pd", "axes[1].sarc"]
+    assert reload_changes(cfg, cfg) == []
+
+
+@pytest.mark.parametrize("change,message", [
+    (lambda a: replace(a, counts_per_rev=4096), "axes[1].counts_per_rev changed; that needs a "
+                                                "restart"),
+    (lambda a: replace(a, max_velocity=10.0, counts_per_rev=1024),
+     "axes[1].counts_per_rev, max_velocity changed; that needs a restart"),
+    (lambda a: replace(a, node_id=3), "axes[1].node_id changed; that needs a restart"),
+    (lambda a: replace(a, sarc=replace(a.sarc, initial=replace(a.sarc.initial, J=3.0))),
+     "axes[1].sarc.initial changed; initial estimates apply only at start"),
+])
+def test_reload_refuses_an_axis_change_that_needs_a_restart(change, message: str) -> None:
+    cfg = two_axes(DaemonConfig())
+    new = replace(cfg, axes=(cfg.axes[0], change(cfg.axes[1])))
+    with pytest.raises(ReloadError) as info:
+        reload_changes(cfg, new)
+    assert str(info.value) == message
+
+
+def test_reload_refuses_another_number_of_axes() -> None:
+    cfg = two_axes(DaemonConfig())
+    for new in (replace(cfg, axes=cfg.axes[:1]), replace(cfg, axes=())):
+        with pytest.raises(ReloadError) as info:
+            reload_changes(cfg, new)
+        assert str(info.value) == "axes changed; that needs a restart"
+
+
+def test_the_native_link_reports_the_frames_the_load_check_counts() -> None:
+    import can
+
+    from sarcd.daemon.settings import link_only_frames
+    from sarcd.link.native import NativeLink
+
+    cfg = two_axes(replace(DaemonConfig(), loop=replace(DaemonConfig().loop, status_rate_hz=20.0)))
+    bus = can.Bus(interface="virtual", channel="test_config_checks_frames")
+    try:
+        link = NativeLink(bus, {1: 16384, 2: 16384}, clock=lambda: 0.0, send_timeout=0.0,
+                          status_rate_hz=20.0, warn=lambda *a: None)
+        assert link.frames() == link_only_frames(cfg)
+        assert [f.rate_hz for f in link.frames() if f.rate_hz] == [20.0, 100.0] * 2
+    finally:
+        bus.shutdown()

@@ -559,7 +559,7 @@ def test_the_non_finite_and_conflict_faults_say_what_was_seen(
     m = re.fullmatch(FAULT_LINE.format("NonFinite", r"law produced current (\S+), estimates "
                                                     r"(\{.*\})"), line)
     assert m is not None, line
-    assert math.isfinite(float(m.group(1))) and "'J': nan" in m.group(2)
+    assert math.isfinite(float(m.group(1))) and "'J_hat': nan" in m.group(2)
     assert r.summary["fault_detail"] == line.split(": ", 1)[1].split("; commanding")[0]
 
 
@@ -623,11 +623,11 @@ def test_the_telemetry_carries_the_tracking_error_and_rho() -> None:
     # q + qd would be the position itself, tens of thousands of times larger.
     assert len(tele) >= 9 and all(0.1 * rms < f.values["ErrorRms"] < 10 * rms for f in tele)
     rho = r.daemon.axes[0].rho
-    assert rho > 0.1 and effort[-1].values["RhoHat"] == pytest.approx(rho, abs=1e-3)
+    assert rho > 0.1 and effort[-1].values["rho_hat"] == pytest.approx(rho, abs=1e-3)
     pd_cfg = replace(sim_config(RATE), controller="pd")
     pd_run = run(pd_cfg, duration=0.5)  # PD has no rho^: its NaN is sent, and kept, as 0
     assert pd_run.rc == 0 and pd_run.daemon.axes[0].rho == 0.0
-    assert {f.values["RhoHat"] for f in pd_run.frames if f.name == "ControllerEffort"} == {0.0}
+    assert {f.values["rho_hat"] for f in pd_run.frames if f.name == "ControllerEffort"} == {0.0}
 
 
 def test_the_record_holds_each_cycles_feedback() -> None:

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -26,6 +25,7 @@ import yaml
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
+from bench import buses  # noqa: E402
 from bench.progress import Progress  # noqa: E402
 from bench.sleep_baseline import measure  # noqa: E402
 from bench.transport import bare_cycle  # noqa: E402
@@ -100,15 +100,7 @@ def main() -> int:
                     help="sarcd's realtime.timer_slack_ns, and the floor's (Linux default 50 us)")
     ap.add_argument("--json", default=str(HERE / "results" / "axes.json"))
     args = ap.parse_args()
-    use_vcan = rig.have_vcan()
-    if not use_vcan and os.environ.get(rig.INSIDE_ENV) != "1":
-        if not rig.can_netns():
-            sys.exit("bench/axes.py: no vcan0 here and no root for a private network namespace")
-        cmd = rig.in_private_namespace([sys.executable, *sys.argv])
-        return os.spawnvpe(os.P_WAIT, cmd[0], cmd, {**os.environ, rig.INSIDE_ENV: "1"})
-    if not use_vcan:
-        rig.prepare_private_namespace()
-    bus = rig.VCAN if use_vcan else rig.UDP
+    bus = buses.pick("bench/axes.py")
     rt_args = ["--rt-priority", str(args.rt_priority)] if args.rt_priority else []
     # The floor under the same scheduling and timer slack as sarcd.
     rt.apply(rt.RealtimeConfig(sched_fifo_priority=args.rt_priority,

@@ -32,6 +32,7 @@ import yaml
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
+from bench import buses  # noqa: E402
 from bench.sleep_baseline import measure  # noqa: E402
 from sarcd import rig  # noqa: E402
 from sarcd.inspect.busstats import worst_case_bits  # noqa: E402
@@ -165,15 +166,7 @@ def main() -> int:
         rig.START_TIMEOUT_S = 600.0
     if not rig.have_vcan():
         bring_up_vcan()
-    use_vcan = rig.have_vcan()
-    if not use_vcan and os.environ.get(rig.INSIDE_ENV) != "1":
-        if not rig.can_netns():
-            sys.exit("bench/junk_flood.py: no vcan0 here and no root for a private netns")
-        cmd = rig.in_private_namespace([sys.executable, *sys.argv])
-        return os.spawnvpe(os.P_WAIT, cmd[0], cmd, {**os.environ, rig.INSIDE_ENV: "1"})
-    if not use_vcan:
-        rig.prepare_private_namespace()
-    bus = rig.VCAN if use_vcan else rig.UDP
+    bus = buses.pick("bench/junk_flood.py")
     floor = measure(5.0, 1.0 / args.rate)
     print(f"{bus.interface}{' in the emulated guest' if guest else ''}: floor at {args.rate:g} "
           f"Hz {floor['over_period_pct']:.2f} % wake-ups later than a period; junk "

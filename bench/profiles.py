@@ -29,6 +29,7 @@ import yaml
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
+from bench import buses  # noqa: E402
 from bench.cia402_delay import run as delayed_sim  # noqa: E402
 from bench.progress import Progress  # noqa: E402
 from bench.sleep_baseline import measure  # noqa: E402
@@ -86,16 +87,7 @@ def main() -> int:
     ap.add_argument("--rt-priority", type=int, default=None)
     ap.add_argument("--json", default=str(HERE / "results" / "profiles.json"))
     args = ap.parse_args()
-    use_vcan = rig.have_vcan()
-    if not use_vcan and os.environ.get(rig.INSIDE_ENV) != "1":
-        if not rig.can_netns():
-            sys.exit("bench/profiles.py: no vcan0 here and no root for a private network "
-                     "namespace")
-        cmd = rig.in_private_namespace([sys.executable, *sys.argv])
-        return os.spawnvpe(os.P_WAIT, cmd[0], cmd, {**os.environ, rig.INSIDE_ENV: "1"})
-    if not use_vcan:
-        rig.prepare_private_namespace()
-    bus = rig.VCAN if use_vcan else rig.UDP
+    bus = buses.pick("bench/profiles.py")
     rt_args = ["--rt-priority", str(args.rt_priority)] if args.rt_priority else []
     if args.rt_priority:  # the floor under the same scheduling as the pair
         rt.apply(rt.RealtimeConfig(sched_fifo_priority=args.rt_priority))

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import subprocess
 import sys
 import time
@@ -27,6 +26,7 @@ import can
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
+from bench import buses  # noqa: E402
 from sarcd import rig  # noqa: E402
 from sarcd.loop import Deadlines  # noqa: E402
 
@@ -140,15 +140,7 @@ def main() -> int:
     if args.peer is not None:  # started by bare_cycle, already inside the namespace
         peer(rig.VCAN if rig.have_vcan() else rig.UDP, args.peer)
         return 0
-    use_vcan = rig.have_vcan()
-    if not use_vcan and os.environ.get(rig.INSIDE_ENV) != "1":
-        if not rig.can_netns():
-            sys.exit("bench/transport.py: no vcan0 here and no root for a private netns")
-        cmd = rig.in_private_namespace([sys.executable, *sys.argv])
-        return os.spawnvpe(os.P_WAIT, cmd[0], cmd, {**os.environ, rig.INSIDE_ENV: "1"})
-    if not use_vcan:
-        rig.prepare_private_namespace()
-    bus = rig.VCAN if use_vcan else rig.UDP
+    bus = buses.pick("bench/transport.py")
     out = {"bus": bus.interface, "per_frame": frame_costs(bus, args.frames),
            "cycle": bare_cycle(bus, args.axes, args.rate, args.seconds)}
     print(json.dumps(out))

@@ -254,6 +254,21 @@ def test_another_controller_on_the_node_trips_controller_conflict() -> None:
     assert r.summary["cycles"] == 1.0 * RATE  # read in the cycle due at 1.0 s, before it counts
 
 
+def test_another_controllers_command_on_our_node_is_a_conflict_named_by_node(
+        caplog: pytest.LogCaptureFixture) -> None:
+    # A CurrentCommand with our node id that we did not send (ours never come back).
+    def rogue(d: Daemon, bus: SimBus) -> None:
+        bus.at(1.0, lambda: bus.inject(frame("CurrentCommand", Current=1.0, Counter=7,
+                                             Enable=1)))
+
+    with caplog.at_level(logging.ERROR, logger="sarcd"):
+        r = run(sim_config(RATE), during=rogue)
+    assert_safe_fault(r, "ControllerConflict")
+    assert r.summary["fault_node"] == 1
+    assert [m.getMessage() for m in caplog.records] == [FAULT_LINE.format(
+        "ControllerConflict", "CurrentCommand from another controller on node 1")]
+
+
 def test_bad_frames_are_counted_by_kind_and_survived() -> None:
     junk = [can.Message(arbitration_id=0x555, data=b"\xde\xad", is_extended_id=False),
             can.Message(arbitration_id=0x121, data=b"\x00" * 5, is_extended_id=False),
@@ -637,3 +652,26 @@ def test_the_record_holds_each_cycles_feedback() -> None:
     n = r.summary["cycles"]
     assert len(cols["qdot"]) == n and len(fb) >= n
     assert list(cols["qdot"]) == [v["Velocity"] for v in fb[:n]]  # the drive's own estimate
+
+
+def test_a_bring_up_refusal_is_a_fault_with_its_kind_detail_and_node(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    # A profile's arm() may refuse (SDO abort, no heartbeat); the native one fails only on a
+    # bus error. Either way: exit 1, the link's words in the summary, nothing enabled.
+    from sarcd.link.base import LinkError
+    from sarcd.link.native import NativeLink
+
+    asked: list[float] = []
+
+    def refuse(self: NativeLink, timeout: float) -> None:
+        asked.append(timeout)
+        raise LinkError(1, "BusError", "send failed at bring-up")
+
+    monkeypatch.setattr(NativeLink, "arm", refuse)
+    cfg = sim_config(RATE)
+    r = run(cfg)
+    s = r.summary
+    assert asked == [cfg.loop.startup_timeout_s]
+    assert r.rc == 1 and s["faults"] == {"BusError": 1} and s["state"] == "Fault"
+    assert s["fault_detail"] == "send failed at bring-up" and s["fault_node"] == 1
+    assert s["cycles"] == 0 and all(c["Enable"] == 0 for c in commands(r.frames))

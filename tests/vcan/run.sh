@@ -54,6 +54,6 @@ n = {k: int(suite.get(k, 0)) for k in ("tests", "failures", "errors", "skipped")
 print(f"vcan: {n['tests']} tests, {n['failures']} failed, {n['errors']} errors, "
       f"{n['skipped']} skipped over real vcan0 in the guest; took {elapsed} s")
 # A skip in the guest means vcan0 or can-utils was missing there: that is a failure here.
-if rc or n["failures"] or n["errors"] or n["skipped"] or n["tests"] < 10:
+if rc or n["failures"] or n["errors"] or n["skipped"] or n["tests"] < 12:
     sys.exit("vcan: FAIL")
 PY

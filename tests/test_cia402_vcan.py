@@ -6,7 +6,7 @@ The guest runs Python 13-50x slower than the host (tests/test_link_twoproc.py), 
 SARC_VCAN_RATE (50 Hz there), a 1 kHz plant, and heartbeat and SYNC watches with ten times the
 host's slack (tests/twoproc.py converge_profile). At 50 Hz the synchronous RPDO's one-cycle
 delay is 20 ms: bench/cia402_delay.py gives 6.1e-4 rad RMS over [T/2, T] with it (3.3e-4
-without); the bound here is the guest converge test's.
+without), on a loop that never overruns; the guest's does (see the bound below).
 """
 
 from __future__ import annotations
@@ -34,9 +34,13 @@ def test_sarcd_over_cia402_on_vcan0_shows_sync_and_pdos_on_their_cob_ids(tmp_pat
     r = scenario("converge_cia402", "vcan", tmp_path)
     s = r["summary"]
     assert r["sarcd_rc"] == 0 and s["faults"] == {} and s["state"] == "Stopped", s
+    # The loop closes through the profile: far better than PD alone (0.13 rad). Tracking is
+    # judged on the host (tests/test_link_twoproc.py, 2e-3 at 500 Hz); here each overrun adds
+    # a period to the RPDO's 20 ms delay, and with a CPU hog beside the guest 52 of 199 cycles
+    # overran and 53 samples came late: 2.1e-2 rad on the settled rows (one CI run).
     rms, share = settled_rms(read_csv(r["record"]), 1 / VCAN_RATE, since=4.0)
     if share >= 0.25:
-        assert rms < 4e-3, rms  # PD alone: 0.13 rad
+        assert rms < 0.05, rms
     frames = [parse_line(line) for line in Path(r["candump_log"]).read_text().splitlines()
               if line.strip()]
     seen: dict[int, set[int]] = {}

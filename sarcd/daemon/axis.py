@@ -29,6 +29,11 @@ class AxisFaultError(Exception):
         super().__init__(f"{kind}: {detail}")
 
 
+# The drive sees sarcd's first Enable 1 after the first cycle's law step; its feedback shows
+# it from the next Sync, a cycle later with a profile that applies a command at the next Sync.
+ENABLE_GRACE = 2
+
+
 class Axis:
     def __init__(self, cfg: AxisConfig, period: float, max_missed: int, keep: int | None,
                  warn: Warn) -> None:
@@ -43,6 +48,7 @@ class Axis:
         self.last_current = 0.0
         self.consecutive_missed = 0
         self.consecutive_bad = 0
+        self.consecutive_disabled = 0
         self.missed_feedback = 0
         self.last_good: tuple[int, float] | None = None  # (cycle, q) of the last good sample
         self.cycles = 0
@@ -87,6 +93,16 @@ class Axis:
         self.last_good = (k, sample.q)
         if sample.fault is not None:
             raise AxisFaultError(*sample.fault)
+        # Disabled with no fault (its own enable input or safe torque off dropped, another
+        # tool switched it off): the drive no longer acts on the commands, the loop is open.
+        if sample.enabled or self.cycles <= ENABLE_GRACE:
+            self.consecutive_disabled = 0
+        else:
+            self.consecutive_disabled += 1
+            if self.consecutive_disabled >= self.max_missed:
+                raise AxisFaultError("DriveDisabled", f"the drive reports itself disabled, "
+                                     f"with no fault, in {self.consecutive_disabled} cycles in a "
+                                     "row of commanding it enabled")
         ref = self.ref_of(t)
         out = self.ctrl.step(self.law_state, t, sample.q, sample.qdot, ref)
         est = self.ctrl.estimates(out.state)

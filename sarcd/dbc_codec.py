@@ -60,6 +60,10 @@ class SignalCodec:
     def raw_max(self) -> int:
         return (1 << (self.length - 1)) - 1 if self.signed else (1 << self.length) - 1
 
+    @property
+    def mask(self) -> int:
+        return (1 << self.length) - 1
+
 
 class MessageLayout:
     """One message's layout: pack and unpack its little-endian signals."""
@@ -71,37 +75,50 @@ class MessageLayout:
         self.signals = signals
         self.checked = checked
         self.by_name = {s.name: s for s in signals}
+        # The bounds and masks as plain tuples, worked out once: encode and decode run for
+        # every frame, and property lookups and shifts per signal were most of their cost.
+        self._plan = [(s, s.name, s.start, s.mask, s.raw_min, s.raw_max, s.is_float,
+                       s.scale, s.offset,
+                       -math.inf if s.minimum is None else s.minimum,
+                       math.inf if s.maximum is None else s.maximum) for s in signals]
+        self._unplan = [(s.name, s.start, s.mask, s.is_float,
+                         1 << (s.length - 1) if s.signed else 0, 1 << s.length,
+                         s.scale, s.offset, s.integer,
+                         -math.inf if s.minimum is None else s.minimum - 1e-9,
+                         math.inf if s.maximum is None else s.maximum + 1e-9, s)
+                        for s in signals]
 
     def encode(self, values: Mapping[str, float]) -> bytes:
         """Pack; every signal must be given. ``checked``: physical values, finite and in
         their DBC range; otherwise raw ones, an integer exact."""
         word = 0
         checked = self.checked
-        for s in self.signals:
+        for s, name, start, mask, raw_min, raw_max, is_float, scale, offset, lo, hi in self._plan:
             try:
-                v = values[s.name]
+                v = values[name]
             except KeyError:
-                raise FrameError("encode", f"{self.name}.{s.name} missing") from None
-            if s.is_float:
-                word |= _U32.unpack(_F32.pack(v))[0] << s.start
+                raise FrameError("encode", f"{self.name}.{name} missing") from None
+            if is_float:
+                word |= _U32.unpack(_F32.pack(v))[0] << start
                 continue
             if checked:
-                if not math.isfinite(v):
-                    raise FrameError("encode", f"{self.name}.{s.name} is not finite: {v}")
-                if (s.minimum is not None and v < s.minimum) or (
-                        s.maximum is not None and v > s.maximum):
-                    raise FrameError("encode", f"{self.name}.{s.name}={v} outside "
+                if not lo <= v <= hi:  # NaN fails this too
+                    if not math.isfinite(v):
+                        raise FrameError("encode", f"{self.name}.{name} is not finite: {v}")
+                    raise FrameError("encode", f"{self.name}.{name}={v} outside "
                                                f"[{s.minimum}, {s.maximum}]")
-                raw = round((v - s.offset) / s.scale)
+                if not math.isfinite(v):  # an unbounded signal given an infinity
+                    raise FrameError("encode", f"{self.name}.{name} is not finite: {v}")
+                raw = round((v - offset) / scale)
             else:
                 raw = int(v)
                 if raw != v:
-                    raise FrameError("encode", f"{self.name}.{s.name}={v} is not an integer")
-            if not s.raw_min <= raw <= s.raw_max:
-                raise FrameError("encode", f"{self.name}.{s.name}={v} does not fit "
+                    raise FrameError("encode", f"{self.name}.{name}={v} is not an integer")
+            if not raw_min <= raw <= raw_max:
+                raise FrameError("encode", f"{self.name}.{name}={v} does not fit "
                                            f"{s.length} {'signed' if s.signed else 'unsigned'}"
                                            " bits")
-            word |= (raw & ((1 << s.length) - 1)) << s.start
+            word |= (raw & mask) << start
         return word.to_bytes(self.length, "little")
 
     def decode(self, data: bytes | bytearray) -> dict[str, float]:
@@ -113,19 +130,19 @@ class MessageLayout:
         word = int.from_bytes(data, "little")
         checked = self.checked
         out: dict[str, float] = {}
-        for s in self.signals:
-            raw = (word >> s.start) & ((1 << s.length) - 1)
-            if s.is_float:
-                out[s.name] = _F32.unpack(_U32.pack(raw))[0]
+        for name, start, mask, is_float, sign_bit, span, scale, offset, integer, lo, hi, s \
+                in self._unplan:
+            raw = (word >> start) & mask
+            if is_float:
+                out[name] = _F32.unpack(_U32.pack(raw))[0]
                 continue
-            if s.signed and raw >> (s.length - 1):
-                raw -= 1 << s.length
-            v = raw * s.scale + s.offset if not s.integer else int(raw * s.scale + s.offset)
-            if checked and ((s.minimum is not None and v < s.minimum - 1e-9) or (
-                    s.maximum is not None and v > s.maximum + 1e-9)):
-                raise FrameError("out_of_range", f"{self.name}.{s.name}={v} outside "
+            if raw & sign_bit:
+                raw -= span
+            v = raw * scale + offset if not integer else int(raw * scale + offset)
+            if checked and not lo <= v <= hi:
+                raise FrameError("out_of_range", f"{self.name}.{name}={v} outside "
                                                  f"[{s.minimum}, {s.maximum}]")
-            out[s.name] = v
+            out[name] = v
         return out
 
 

@@ -17,7 +17,8 @@ import socket
 import subprocess
 import sys
 import time
-from contextlib import suppress
+from collections.abc import Iterator
+from contextlib import contextmanager, suppress
 from dataclasses import fields
 from pathlib import Path
 
@@ -27,6 +28,7 @@ import yaml
 from sarcd import rig
 from sarcd.bus import open_bus
 from sarcd.config import BusConfig
+from sarcd.link.cia402 import Cia402LinkConfig
 from sarcd.plant.plant import PlantParams
 from sarcd.protocol import Protocol
 
@@ -116,34 +118,35 @@ def bad_frames(bus: rig.Bus, out: Path, rate: float, emu: list[str]) -> dict:
     return {"sarcd_rc": rc, "summary": json.loads(summary.read_text())}
 
 
+@contextmanager
+def candump_to(bus: rig.Bus, log: Path) -> Iterator[None]:
+    """can-utils' ``candump -L`` records the bus into ``log`` around the block, with 0.3 s
+    either side so that its socket is bound before the first frame and reads the last."""
+    with open(log, "w") as fh:
+        cap = subprocess.Popen(["candump", "-L", bus.channel], stdout=fh)
+        try:
+            time.sleep(0.3)
+            yield
+            time.sleep(0.3)
+        finally:
+            cap.terminate()
+            cap.wait(timeout=10)
+
+
 def candump_capture(bus: rig.Bus, out: Path, rate: float, emu: list[str]) -> dict:
     """A run recorded by can-utils' candump -L, decoded by sarcdump, replayed by canplayer."""
     if bus is not rig.VCAN:
         raise rig.RigError("candump needs SocketCAN")
     log, replay = out / "candump.log", out / "replayed.log"
-    with open(log, "w") as fh:
-        cap = subprocess.Popen(["candump", "-L", bus.channel], stdout=fh)
-        try:
-            time.sleep(0.3)
-            result = rig.run_pair(bus, out / "run", 2.0, ["--rate", str(rate), *SARCD_EXTRA], emu)
-            time.sleep(0.3)
-        finally:
-            cap.terminate()
-            cap.wait(timeout=10)
+    with candump_to(bus, log):
+        result = rig.run_pair(bus, out / "run", 2.0, ["--rate", str(rate), *SARCD_EXTRA], emu)
     dump = subprocess.run([*rig.tool("sarcdump"), str(log), "--quiet", "--stats", "--json",
                            "--log", str(out / "sarcdump.log")],
                           capture_output=True, text=True, timeout=120)
     # canplayer must accept sarcdump's --log: replay it onto the bus and capture it again.
-    with open(replay, "w") as fh:
-        cap = subprocess.Popen(["candump", "-L", bus.channel], stdout=fh)
-        try:
-            time.sleep(0.3)
-            play = subprocess.run(["canplayer", "-I", str(out / "sarcdump.log")],
-                                  capture_output=True, text=True, timeout=60)
-            time.sleep(0.3)
-        finally:
-            cap.terminate()
-            cap.wait(timeout=10)
+    with candump_to(bus, replay):
+        play = subprocess.run(["canplayer", "-I", str(out / "sarcdump.log")],
+                              capture_output=True, text=True, timeout=60)
     return {"summary": result["summary"], "sarcd_rc": result["sarcd_rc"],
             "dump_rc": dump.returncode, "dump_stderr": dump.stderr[-2000:],
             "stats": json.loads(dump.stdout.splitlines()[-1])["stats"] if dump.stdout else None,
@@ -285,8 +288,9 @@ def converge_profile(profile: str, bus: rig.Bus, out: Path, rate: float, emu: li
     # configured (sarcd-guest.yaml).
     slow = 10.0 if bus is rig.VCAN else 1.0
     if profile == "cia402":
-        sarcd["link"] = {"kind": "cia402", "sdo_timeout": min(1.0 * slow, 10.0),
-                         "state_timeout": min(2.0 * slow, 10.0),  # the schema's limits
+        top = {f.name: f.metadata.get("le") for f in fields(Cia402LinkConfig)}
+        sarcd["link"] = {"kind": "cia402", "sdo_timeout": min(1.0 * slow, top["sdo_timeout"]),
+                         "state_timeout": min(2.0 * slow, top["state_timeout"]),
                          "consumer_ms": round(300 * slow)}
         drive["profile"] = {"kind": "cia402", "sync_timeout_ms":
                             drive.get("drive", {}).get("watchdog_ms", 50.0) * slow}
@@ -307,15 +311,8 @@ def converge_profile(profile: str, bus: rig.Bus, out: Path, rate: float, emu: li
     if bus is not rig.VCAN:
         return pair()
     log = out / f"candump-{name}.log"
-    with open(log, "w") as fh:
-        cap = subprocess.Popen(["candump", "-L", bus.channel], stdout=fh)
-        try:
-            time.sleep(0.3)
-            result = pair()
-            time.sleep(0.3)
-        finally:
-            cap.terminate()
-            cap.wait(timeout=10)
+    with candump_to(bus, log):
+        result = pair()
     return {**result, "candump_log": str(log)}
 
 

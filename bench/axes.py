@@ -2,7 +2,7 @@
 each against the machine's floor measured in the same run.
 
     python bench/axes.py [--cases 1x500 2x500 4x500 1x1000 2x1000 1x2000] [--duration 10]
-                         [--rt-priority 50] [--json bench/results/axes.json]
+                         [--rt-priority 50] [--pin] [--json bench/results/axes.json]
 
 A case NxR is N axes at R Hz: one sarcd (``axes:``, node 1 the paper's reference, the others
 sines of their own) and one ``drive-emulator --nodes 1..N`` (node n's motor J = 2/n^0.5), over
@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -53,8 +54,8 @@ def sim_rms_half(n: int, rate: float, duration: float) -> float:
     return record_summary(res["columns"], res["period"])["rms_error_half"]
 
 
-def run_case(bus: rig.Bus, n_axes: int, rate: float, duration: float, rt_args: list[str],
-             out: Path, timer_slack_ns: int | None = None) -> dict:
+def run_case(bus: rig.Bus, n_axes: int, rate: float, duration: float, sarcd_args: list[str],
+             emu_args: list[str], out: Path, timer_slack_ns: int | None = None) -> dict:
     nodes = list(range(1, n_axes + 1))
     sarcd: dict = {"loop": {"max_missed_feedback": 100},  # as config/sarcd-vm.yaml: the run lasts
                    "axes": [{"node_id": n, "trajectory": axis_setup(n)[0]} for n in nodes]}
@@ -70,9 +71,9 @@ def run_case(bus: rig.Bus, n_axes: int, rate: float, duration: float, rt_args: l
     if load > cfg.bus.max_load_pct:
         return {"refused": f"bus load {load:.0f}% > {cfg.bus.max_load_pct:g}%"}
     res = rig.run_pair(bus, out, duration,
-                       ["--rate", str(rate), "--config", str(out / "sarcd.yaml"), *rt_args],
+                       ["--rate", str(rate), "--config", str(out / "sarcd.yaml"), *sarcd_args],
                        ["--config", str(out / "emulator.yaml"), "--nodes",
-                        ",".join(map(str, nodes)), *rt_args], record=True)
+                        ",".join(map(str, nodes)), *emu_args], record=True)
     s = res["summary"]
     slots = s["cycles"] + s["skipped_slots"]
     emu_out = res["emulator"]
@@ -98,11 +99,18 @@ def main() -> int:
     ap.add_argument("--rt-priority", type=int, default=None)
     ap.add_argument("--timer-slack-ns", type=int, default=None,
                     help="sarcd's realtime.timer_slack_ns, and the floor's (Linux default 50 us)")
+    ap.add_argument("--pin", action="store_true",
+                    help="sarcd (and the floor's loop) on CPU 1, the emulator on CPU 0, as a "
+                         "deployment would isolate them")
     ap.add_argument("--json", default=str(HERE / "results" / "axes.json"))
     args = ap.parse_args()
     bus = buses.pick("bench/axes.py")
     rt_args = ["--rt-priority", str(args.rt_priority)] if args.rt_priority else []
-    # The floor under the same scheduling and timer slack as sarcd.
+    sarcd_args, emu_args = list(rt_args), list(rt_args)
+    if args.pin:
+        sarcd_args += ["--cpus", "1"]
+        emu_args += ["--cpus", "0"]
+    # The floor under the same scheduling and timer slack as sarcd (and on its CPU, below).
     rt.apply(rt.RealtimeConfig(sched_fifo_priority=args.rt_priority,
                                timer_slack_ns=args.timer_slack_ns))
     result: dict = {"bus": bus.interface, "duration_s": args.duration,
@@ -114,12 +122,16 @@ def main() -> int:
         n_axes, rate = int(case.split("x")[0]), float(case.split("x")[1])
         key = f"{rate:g}"
         if key not in result["floor"]:
+            every_cpu = os.sched_getaffinity(0)
+            if args.pin:  # only while measuring: bare_cycle's peer inherits this process's
+                os.sched_setaffinity(0, {1})
             f = measure(5.0, 1.0 / rate)
+            os.sched_setaffinity(0, every_cpu)
             result["floor"][key] = f
             f["late_pct"] = f["over_period_pct"]
             print(f"floor at {rate:g} Hz: {f['late_pct']:.2f} % wake-ups later than a period, "
                   f"p99 {f['p99_us']:.0f} us")
-        row = run_case(bus, n_axes, rate, args.duration, rt_args,
+        row = run_case(bus, n_axes, rate, args.duration, sarcd_args, emu_args,
                        HERE / "results" / f"axes-{case}", args.timer_slack_ns)
         floor = result["floor"][key]["late_pct"]
         if "refused" not in row:

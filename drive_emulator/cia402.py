@@ -24,6 +24,7 @@ from canopen import objectdictionary
 from canopen.sdo import SdoAbortedError
 
 from drive_emulator.cia402_power import PowerMachine, PowerState
+from drive_emulator.plant_clock import PlantClock
 from sarcd.link.cia402 import DEFAULT_EDS
 from sarcd.link.pdo_codec import MappingError, PdoCodec, entries_from_od
 from sarcd.plant.plant import Plant, PlantParams
@@ -105,11 +106,11 @@ class Cia402Drive:
         self.plant = Plant(plant or PlantParams())
         self.encoder = self.plant.p.encoder
         self.counts: Counter[str] = Counter()
+        self.plant_clock = PlantClock(self.plant, self.counts)
         self.emcy_sent: list[int] = []
         self.nmt = NMT_INITIALISING
         self._fault_request: int | None = None  # from another thread: inject_fault
         self._lock = threading.Lock()
-        self._t_plant: float | None = None
         self._dirty = False
         self._reset_application()
 
@@ -383,9 +384,7 @@ class Cia402Drive:
         return target * 1e-3 * self.rated_torque / self.kt
 
     def _advance(self, now: float) -> None:
-        if self._t_plant is not None and now > self._t_plant:
-            self.plant.advance(now - self._t_plant, self.output_current())
-        self._t_plant = now
+        self.plant_clock.advance_to(now, self.output_current)
 
     def _velocity_counts(self) -> int:
         v = self.plant.feedback().velocity / self.encoder.rad_per_count

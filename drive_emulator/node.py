@@ -18,6 +18,7 @@ import can
 
 from drive_emulator.config import EmulatorConfig
 from drive_emulator.faults import Injector
+from drive_emulator.plant_clock import PlantClock
 from sarcd.plant.plant import Plant
 from sarcd.protocol import FrameError, Protocol
 from sarcd.rt import freeze_heap
@@ -47,11 +48,11 @@ class DriveNode:
         self.state = DISABLED
         self.fault = FAULT_NONE
         self.setpoint = 0.0
-        self.t_plant: float | None = None
         self.last_command: float | None = None
         self.next_heartbeat = 0.0
         self.heartbeat = 0
         self.counts: Counter[str] = Counter()
+        self.plant_clock = PlantClock(self.plant, self.counts)
         self.faults: Counter[str] = Counter()
         self.inject = Injector(cfg.faults)
         self.t_enabled: float | None = None  # first enable: the clock of the injections
@@ -67,13 +68,7 @@ class DriveNode:
     # -- time -----------------------------------------------------------------------------
     def advance_to(self, now: float) -> None:
         """Run the plant up to ``now`` under the current held since the last frame."""
-        if self.t_plant is None:
-            self.t_plant = now
-            return
-        dt = now - self.t_plant
-        if dt > 0.0:
-            self.plant.advance(dt, self.output_current())
-            self.t_plant = now
+        self.plant_clock.advance_to(now, self.output_current)
 
     def output_current(self) -> float:
         return self.setpoint if self.state == ENABLED else 0.0

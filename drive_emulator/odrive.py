@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import can
 
 from drive_emulator.odrive_state import ODriveParams, ODriveState
+from drive_emulator.plant_clock import PlantClock
 from sarcd.odrive_protocol import odrive_protocol
 
 # The one place the plant is imported from (it moves to sarcd.plant.plant on the axes branch).
@@ -75,8 +76,8 @@ class ODriveAxis:
         self.ids = {name: self.proto.frame_id(name, node_id) for name in self.proto.messages}
         self.plant = Plant(cfg.plant)
         self.axis = ODriveState(cfg.axis, clock())
-        self.t_plant: float | None = None
         self.counts: Counter[str] = Counter()
+        self.plant_clock = PlantClock(self.plant, self.counts)
         self.silent: set[str] = set()  # message names withheld, for fault tests
         self._errors: queue.SimpleQueue[int] = queue.SimpleQueue()  # injected, from any thread
         periods = {"Heartbeat": cfg.heartbeat_ms, "Get_Encoder_Estimates": cfg.encoder_ms,
@@ -109,13 +110,7 @@ class ODriveAxis:
         return position_from_counts(self.plant.feedback().counts, cpr) / TURN
 
     def advance_to(self, now: float) -> None:
-        if self.t_plant is None:
-            self.t_plant = now
-            return
-        dt = now - self.t_plant
-        if dt > 0.0:
-            self.plant.advance(dt, self.axis.iq_setpoint(self.velocity()))
-            self.t_plant = now
+        self.plant_clock.advance_to(now, lambda: self.axis.iq_setpoint(self.velocity()))
 
     # -- frames ------------------------------------------------------------------------------
     def handle(self, msg: can.Message, now: float) -> None:

@@ -1,0 +1,50 @@
+"""The plant kept in step with the wall clock at a bounded cost per call, for every profile."""
+
+from __future__ import annotations
+
+import logging
+from collections import Counter
+from collections.abc import Callable
+
+from sarcd.plant.plant import Plant
+
+log = logging.getLogger("drive-emulator")
+
+# A real drive has no gap to catch up on; an emulator starved by its host does. Where the plant
+# costs more CPU than the time it covers (the software-emulated CI guest: 1 kHz plant steps at
+# ~150 us each), integrating a long gap at once outlasts the gap, and the drive never answers
+# again. 0.1 s is twice the default command watchdog: a gap that long is a stall of the host.
+MAX_CATCH_UP_S = 0.1
+
+
+class PlantClock:
+    """Runs ``plant`` up to each ``now`` under the current held since the previous call.
+
+    At most ``max_catch_up`` seconds of plant time per call; the rest of a longer gap is
+    dropped (the motor stands still across it), counted in ``counts["plant_gap_dropped"]``
+    with the time in ``dropped_s``, and logged.
+    """
+
+    def __init__(self, plant: Plant, counts: Counter[str],
+                 max_catch_up: float = MAX_CATCH_UP_S) -> None:
+        self.plant = plant
+        self.counts = counts
+        self.max_catch_up = max_catch_up
+        self.t: float | None = None
+        self.dropped_s = 0.0
+
+    def advance_to(self, now: float, current: Callable[[], float]) -> None:
+        if self.t is None:
+            self.t = now
+            return
+        dt = now - self.t
+        if dt <= 0.0:
+            return
+        if dt > self.max_catch_up:
+            self.counts["plant_gap_dropped"] += 1
+            self.dropped_s += dt - self.max_catch_up
+            log.warning("plant %.3f s behind the clock (the process was starved): %.3f s of "
+                        "it dropped, %.3f s in all", dt, dt - self.max_catch_up, self.dropped_s)
+            dt = self.max_catch_up
+        self.plant.advance(dt, current())
+        self.t = now

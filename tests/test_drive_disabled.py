@@ -10,6 +10,8 @@ timeline (tests/simrig.py), so every count is exact.
 
 from __future__ import annotations
 
+import logging
+
 import pytest
 
 from sarcd.daemon.axis import ENABLE_GRACE
@@ -44,9 +46,15 @@ def feedback_enabled(r) -> list[int]:
 
 
 @pytest.mark.parametrize("max_missed", [1, 5, 12])
-def test_a_drive_that_stays_disabled_trips_drive_disabled(max_missed: int) -> None:
+def test_a_drive_that_stays_disabled_trips_drive_disabled(
+        max_missed: int, caplog: pytest.LogCaptureFixture) -> None:
     cfg = sim_config(RATE, max_missed_feedback=max_missed)
-    r = run(cfg, duration=2.0, during=drive_off_between(1.0, None))
+    with caplog.at_level(logging.ERROR, logger="sarcd"):
+        r = run(cfg, duration=2.0, during=drive_off_between(1.0, None))
+    assert [rec.getMessage() for rec in caplog.records] == [
+        f"fault DriveDisabled: the drive reports itself disabled, with no fault, in "
+        f"{max_missed} cycles in a row of commanding it enabled; commanding zero current and "
+        "disabling every drive"]
     s = r.summary
     assert r.rc == 1 and s["state"] == "Fault" and s["faults"] == {"DriveDisabled": 1}
     assert s["axes"]["1"]["fault"] == "DriveDisabled"

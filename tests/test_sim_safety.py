@@ -12,6 +12,7 @@ import itertools
 import logging
 import math
 import re
+import time
 from dataclasses import replace
 
 import can
@@ -675,3 +676,38 @@ def test_a_bring_up_refusal_is_a_fault_with_its_kind_detail_and_node(
     assert r.rc == 1 and s["faults"] == {"BusError": 1} and s["state"] == "Fault"
     assert s["fault_detail"] == "send failed at bring-up" and s["fault_node"] == 1
     assert s["cycles"] == 0 and all(c["Enable"] == 0 for c in commands(r.frames))
+
+
+# -- the loop's own clocks: CPU time over the loop, the start-up timeout from t_begin ---------
+
+def test_cpu_loop_s_is_the_process_cpu_time_over_the_loop_alone(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Daemon.run reads time.process_time; here it is a CPU clock that runs at a quarter of
+    the simulated time, so the loop's share is exactly a quarter of the loop's span."""
+    buses: list[SimBus] = []
+    monkeypatch.setattr(time, "process_time", lambda: 5.0 + 0.25 * buses[0].t)
+    r = run(sim_config(RATE), duration=0.5, before=lambda bus, _node: buses.append(bus))
+    sarcd = r.bus.frames("sarcd")
+    t_first = next(f.t for f in sarcd if f.name == "Sync")
+    t_last = [f.t for f in sarcd if f.name == "CurrentCommand"][-1]  # shutdown's Enable 0
+    assert t_first == 0.0 and t_last > 0.5
+    assert r.summary["cpu_loop_s"] == pytest.approx(0.25 * (t_last - t_first), rel=1e-12)
+    assert r.summary["cpu_s"] == pytest.approx(5.0 + 0.25 * r.bus.t, rel=1e-12)
+
+
+def test_the_startup_timeout_counts_from_the_loop_start_on_any_clock() -> None:
+    """A clock far from 0 (a monotonic clock never starts there) and binary-exact times
+    (256 Hz, t0 = 1024 s): the run gives up on the first cycle strictly past the timeout,
+    64 periods after the first Sync, so 66 Syncs (k = 0..65)."""
+    seen: list[SimBus] = []
+
+    def at_1024(bus: SimBus, _node) -> None:
+        bus.t = bus.next_tick = 1024.0
+        seen.append(bus)
+
+    with pytest.raises(StartupError) as info:
+        run(sim_config(256.0, startup_timeout_s=0.25), before=at_1024, mute_until=1e9)
+    assert str(info.value) == "no valid DriveFeedback from node 1 in 0.25 s"
+    syncs = [f.t for f in seen[0].frames("sarcd") if f.name == "Sync"]
+    assert len(syncs) == 66
+    assert syncs[0] == 1024.0 and syncs[-1] == 1024.0 + 65 / 256

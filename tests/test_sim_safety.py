@@ -711,3 +711,13 @@ def test_the_startup_timeout_counts_from_the_loop_start_on_any_clock() -> None:
     syncs = [f.t for f in seen[0].frames("sarcd") if f.name == "Sync"]
     assert len(syncs) == 66
     assert syncs[0] == 1024.0 and syncs[-1] == 1024.0 + 65 / 256
+
+
+def test_on_state_hears_each_state_change_once_with_its_name() -> None:
+    heard: list[tuple[int, str]] = []
+    r = run(sim_config(RATE), duration=0.2, on_state=lambda s, name: heard.append((s, name)))
+    assert r.rc == 0 and heard == [(1, "WaitFeedback"), (2, "Running"), (4, "Stopped")]
+    heard.clear()
+    r = run(sim_config(RATE), faults=FaultConfig(silent_at_s=0.1, silent_for_s=1.0),
+            on_state=lambda s, name: heard.append((s, name)))
+    assert r.rc == 1 and heard == [(1, "WaitFeedback"), (2, "Running"), (3, "Fault")]

@@ -171,6 +171,12 @@ def test_watchdog_trips_after_exactly_watchdog_ms_not_at_it() -> None:
     node.tick(math.nextafter(0.05, 1.0))
     assert (node.state, node.fault, node.faults) == \
         (FAULT, DriveFault.CommandTimeout, {"CommandTimeout": 1})
+    node.handle(cmd(0.0, enable=0), 1.0)
+    node.handle(cmd(2.0), 1.0)
+    node.tick(1.04)  # the time since the command, not since 0
+    assert node.state == ENABLED
+    node.tick(1.06)
+    assert node.state == FAULT and node.faults == {"CommandTimeout": 2}
 
 
 @pytest.mark.parametrize("kind,code", [("OverCurrent", DriveFault.OverCurrent),

@@ -721,3 +721,12 @@ def test_on_state_hears_each_state_change_once_with_its_name() -> None:
     r = run(sim_config(RATE), faults=FaultConfig(silent_at_s=0.1, silent_for_s=1.0),
             on_state=lambda s, name: heard.append((s, name)))
     assert r.rc == 1 and heard == [(1, "WaitFeedback"), (2, "Running"), (3, "Fault")]
+
+
+def test_a_duration_shorter_than_the_wait_still_counts_from_running() -> None:
+    """Drive silent for 0.5 s, --duration 0.2: the wait is not part of the duration, which
+    ends on the cycle whose control time reaches it (k - k_enable = 50): 51 law cycles."""
+    r = run(sim_config(RATE), duration=0.2, mute_until=0.5)
+    assert r.rc == 0 and r.summary["state"] == "Stopped"
+    assert r.summary["cycles"] == 0.2 * RATE + 1
+    assert len([c for c in commands(r.frames) if c["Enable"] == 1]) == 0.2 * RATE + 1

@@ -36,6 +36,7 @@ SELECTION=(
   'drive_emulator.node.xǁDriveNodeǁsend_feedback__*'
   'drive_emulator.node.xǁDriveNodeǁadvance_to__*'
   'drive_emulator.node.xǁDriveNodeǁflush_delayed__*'
+  'drive_emulator.plant_clock.xǁPlantClockǁ*'
 )
 report_only=0
 if [ "${1:-}" = --report ]; then report_only=1; shift; fi

@@ -127,3 +127,64 @@ def test_max_missed_in_a_row_trip_with_the_count_in_the_detail() -> None:
         b.update(2, 2 * PERIOD, at(9.0))
     assert (info.value.kind, info.value.detail) == ("BadFeedback",
                                                     "2 implausible feedbacks in a row")
+
+
+# -- a fresh axis, and its summary --------------------------------------------------------------
+
+def test_a_fresh_axis_starts_every_count_at_zero() -> None:
+    """Tolerance 2: one miss, one implausible and one disabled sample are each ridden
+    through, the second in a row trips; and the first miss holds 0 A (nothing commanded yet)."""
+    a, _ = axis(max_missed=2)
+    assert a.rho == 0.0 and a.cycles == 0 and a.missed_feedback == 0
+    assert a.update(0, 0 * PERIOD, None) == (0.0, False)
+    with pytest.raises(AxisFaultError, match="FeedbackLost"):
+        a.update(1, 1 * PERIOD, None)
+    a, _ = axis(max_missed=2)
+    assert a.update(0, 0 * PERIOD, at(0.0, 2 * VMAX)) == (0.0, False)
+    with pytest.raises(AxisFaultError, match="BadFeedback"):
+        a.update(1, 1 * PERIOD, at(0.0, 2 * VMAX))
+    a, _ = axis(max_missed=2)
+    for k in range(3):  # the start-up grace
+        a.update(k, k * PERIOD, Sample(0.0, 0.0, 0.0, False))
+    with pytest.raises(AxisFaultError, match="DriveDisabled"):
+        a.update(3, 3 * PERIOD, Sample(0.0, 0.0, 0.0, False))
+    # Misses through the grace: the disabled count starts from its own zero.
+    a, _ = axis(max_missed=3)
+    a.update(0, 0.0, None)
+    a.update(1, PERIOD, None)
+    a.update(2, 2 * PERIOD, Sample(0.0, 0.0, 0.0, False))
+    a.update(3, 3 * PERIOD, Sample(0.0, 0.0, 0.0, False))
+    with pytest.raises(AxisFaultError, match=r"DriveDisabled.* in 3 cycles"):
+        a.update(4, 4 * PERIOD, Sample(0.0, 0.0, 0.0, False))
+
+
+@pytest.mark.parametrize("keep", [None, 7])
+def test_the_record_keeps_what_it_is_told(keep: int | None) -> None:
+    a = Axis(AxisConfig(), PERIOD, 5, keep, lambda *args: None)
+    for k in range(12):
+        a.update(k, k * PERIOD, at(0.0))
+    assert a.recorder.maxlen == keep and len(a.recorder) == (12 if keep is None else 7)
+
+
+def test_the_summary_of_an_axis_that_never_ran() -> None:
+    a, _ = axis()
+    assert a.summary() == {"node_id": 1, "cycles": 0, "missed_feedback": 0, "bad_frames": {},
+                           "fault": None, "latency_us": a.latency.summary(),
+                           "controller": "sarc"}
+
+
+def test_the_summary_has_the_record_figures_and_the_counters_not_a_stuck_time() -> None:
+    a, _ = axis(node_id=3)
+    a.update(0, 0 * PERIOD, None)
+    a.update(1, 1 * PERIOD, at(0.0, 2 * VMAX))
+    for k in range(2, 40):
+        a.update(k, k * PERIOD, at(0.0))  # standing still: the law sees itself stuck
+    a.fault = "DriveFault"
+    a.latency.add(120.0)
+    s = a.summary()
+    assert s["node_id"] == 3 and s["cycles"] == 40 and s["missed_feedback"] == 1
+    assert s["bad_frames"] == {"implausible": 1} and s["fault"] == "DriveFault"
+    assert s["latency_us"] == a.latency.summary() and s["latency_us"]["count"] == 1
+    assert s["controller"] == "sarc" and s["samples"] == 38
+    assert "stuck_time_s" not in s  # the controller's view, not the plant's: not reported
+    assert set(s) >= {"rms_error_half", "final_estimates", "peak_current"}

@@ -71,10 +71,12 @@ def test_every_frame_sent_is_a_standard_id_data_frame() -> None:
 
 def test_a_failed_send_is_counted_and_warned_with_the_frame_s_name() -> None:
     lk, _, warned = link(fail=True)
+    lk.start_cycle(0)
     lk.command(2, 1.0, True)
     lk.heartbeat(2, 2, 0, 0, {})
-    assert lk.send_errors == 2
+    assert lk.send_errors == 3
     assert [(w[0], w[1], w[2]) for w in warned] == [
+        ("send", "send %s failed: %s", "Sync"),
         ("send", "send %s failed: %s", "CurrentCommand"),
         ("send", "send %s failed: %s", "ControllerStatus")]
 

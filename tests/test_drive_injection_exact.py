@@ -57,11 +57,16 @@ def test_an_extreme_velocity_is_the_frame_limit_with_the_motion_s_sign(velocity:
     assert node.inject.injected["velocity_extreme"] == 1
 
 
-def test_a_wrong_length_frame_is_the_first_three_bytes_then_the_frame() -> None:
-    node, wire = injected(wrong_length_fraction=1.0)
+def two_frames_for_one_sync(**faults: object) -> tuple[bytes, bytes, DriveNode]:
+    node, wire = injected(**faults)
     enabled_at(node, wire, 0.0)
     sync(node, 7, 0.0)
-    short, full = feedback_bytes(wire)
+    first, second = feedback_bytes(wire)
+    return first, second, node
+
+
+def test_a_wrong_length_frame_is_the_first_three_bytes_then_the_frame() -> None:
+    short, full, node = two_frames_for_one_sync(wrong_length_fraction=1.0)
     assert len(full) == 8 and short == full[:3]
     assert node.inject.injected["wrong_length"] == 1
 
@@ -128,10 +133,7 @@ def test_the_injection_clock_starts_at_the_first_enable() -> None:
 
 
 def test_a_duplicated_frame_is_sent_twice_byte_for_byte() -> None:
-    node, wire = injected(duplicate_fraction=1.0)
-    enabled_at(node, wire, 0.0)
-    sync(node, 9, 0.0)
-    first, second = feedback_bytes(wire)
+    first, second, node = two_frames_for_one_sync(duplicate_fraction=1.0)
     assert first == second and len(first) == 8
     assert node.inject.injected["duplicated"] == 1
 

@@ -229,6 +229,13 @@ def test_psi_is_driven_only_above_its_dead_zone() -> None:
         assert out.state.psi[0] == pytest.approx(want, rel=1e-12, abs=0.0), qdot
 
 
+
+def assert_half_gain(half, free, gain: float) -> None:
+    """A cap at half the tanh gain changes the current by exactly the robust term's change."""
+    robust = free.rho * 2.5 * (math.tanh(gain * free.r) - math.tanh(0.5 * gain * free.r))
+    assert half.current - free.current == pytest.approx(robust, rel=1e-9)
+
+
 def test_the_robust_slope_cap_leaves_the_gain_alone_exactly_at_the_cap() -> None:
     # rho^ 0.3075 and a gain of 11.500685: a pair whose cap, divided back by rho^ K_T, is not
     # the gain to the last bit, so dividing at equality would move the command
@@ -240,9 +247,7 @@ def test_the_robust_slope_cap_leaves_the_gain_alone_exactly_at_the_cap() -> None
     at_cap = free.rho * 2.5 * gain
     assert law(robust_slope_max=at_cap).step(s, t, q, qdot, ref) == free
     assert at_cap / (free.rho * 2.5) != gain
-    half = law(robust_slope_max=0.5 * at_cap).step(s, t, q, qdot, ref)
-    robust = free.rho * 2.5 * (math.tanh(gain * free.r) - math.tanh(0.5 * gain * free.r))
-    assert half.current - free.current == pytest.approx(robust, rel=1e-9)
+    assert_half_gain(law(robust_slope_max=0.5 * at_cap).step(s, t, q, qdot, ref), free, gain)
 
 
 def test_the_tanh_gain_cap() -> None:
@@ -251,9 +256,7 @@ def test_the_tanh_gain_cap() -> None:
     gain = 10.0 + 5.0 * (t - STATE["t_enable"])
     free = law().step(s, t, q, qdot, ref)
     assert law(tanh_gain_max=gain).step(s, t, q, qdot, ref) == free
-    half = law(tanh_gain_max=0.5 * gain).step(s, t, q, qdot, ref)
-    robust = free.rho * 2.5 * (math.tanh(gain * free.r) - math.tanh(0.5 * gain * free.r))
-    assert half.current - free.current == pytest.approx(robust, rel=1e-9)
+    assert_half_gain(law(tanh_gain_max=0.5 * gain).step(s, t, q, qdot, ref), free, gain)
 
 
 def test_the_current_clamp_both_ways() -> None:

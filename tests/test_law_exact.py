@@ -15,6 +15,7 @@ from hypothesis import given, settings
 
 from sarcd import config
 from sarcd.control import PDController, PDParams, Reference, SarcController, SarcParams
+from sarcd.control.base import Output
 from sarcd.control.sarc import SarcState
 from sarcd.daemon import DaemonConfig
 
@@ -229,8 +230,7 @@ def test_psi_is_driven_only_above_its_dead_zone() -> None:
         assert out.state.psi[0] == pytest.approx(want, rel=1e-12, abs=0.0), qdot
 
 
-
-def assert_half_gain(half, free, gain: float) -> None:
+def assert_half_gain(half: Output, free: Output, gain: float) -> None:
     """A cap at half the tanh gain changes the current by exactly the robust term's change."""
     robust = free.rho * 2.5 * (math.tanh(gain * free.r) - math.tanh(0.5 * gain * free.r))
     assert half.current - free.current == pytest.approx(robust, rel=1e-9)

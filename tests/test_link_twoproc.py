@@ -93,8 +93,14 @@ def test_closed_loop_converges(bus: str, tmp_path: Path) -> None:
     # Judged on the rows of [4, 5] s clear of any stall (see tests/harness.settled_rms), when
     # a busy machine left enough of them; test_daemon_simtime.py judges the same code always.
     rms, share = settled_rms(read_csv(r["record"]), 1 / rate, since=4.0)
+    # Below 200 Hz (the guest), each overrun adds a period to the feedback-to-command delay
+    # that the rows after it still carry: with a CPU hog beside the guest, 32 of 247 slots
+    # overran and the settled rows tracked at 4.9e-3 (1.5e-3 without the hog). The bound
+    # follows the share of the run's own slots that overran.
+    overran = s["overruns"] / max(s["cycles"] + s["skipped_slots"], 1)
+    bound = 2e-3 if rate >= 200 else 4e-3 if overran < 0.05 else 1e-2
     if share >= 0.25:
-        assert rms < (2e-3 if rate >= 200 else 4e-3), rms  # see the module doc
+        assert rms < bound, (rms, overran)  # see the module doc
     # In the guest (50 Hz) the 2 ms feedback-to-command latency, a tenth of the period, acts
     # like extra inertia: J^ 2.2-2.7 over one guest run's last seconds (2.48 at the end of one
     # with 26 overruns in 225 cycles), against sarc-sim's 2.10 at 50 Hz without the delay.

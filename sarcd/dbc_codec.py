@@ -77,11 +77,11 @@ class MessageLayout:
         self.by_name = {s.name: s for s in signals}
         # The bounds and masks as plain tuples, worked out once: encode and decode run for
         # every frame, and property lookups and shifts per signal were most of their cost.
-        self._plan = [(s, s.name, s.start, s.mask, s.raw_min, s.raw_max, s.is_float,
+        self._encoding = [(s, s.name, s.start, s.mask, s.raw_min, s.raw_max, s.is_float,
                        s.scale, s.offset,
                        -math.inf if s.minimum is None else s.minimum,
                        math.inf if s.maximum is None else s.maximum) for s in signals]
-        self._unplan = [(s.name, s.start, s.mask, s.is_float,
+        self._decoding = [(s.name, s.start, s.mask, s.is_float,
                          1 << (s.length - 1) if s.signed else 0, 1 << s.length,
                          s.scale, s.offset, s.integer,
                          -math.inf if s.minimum is None else s.minimum - 1e-9,
@@ -93,7 +93,8 @@ class MessageLayout:
         their DBC range; otherwise raw ones, an integer exact."""
         word = 0
         checked = self.checked
-        for s, name, start, mask, raw_min, raw_max, is_float, scale, offset, lo, hi in self._plan:
+        for s, name, start, mask, raw_min, raw_max, is_float, scale, offset, lo, hi \
+                in self._encoding:
             try:
                 v = values[name]
             except KeyError:
@@ -102,13 +103,11 @@ class MessageLayout:
                 word |= _U32.unpack(_F32.pack(v))[0] << start
                 continue
             if checked:
-                if not lo <= v <= hi:  # NaN fails this too
-                    if not math.isfinite(v):
-                        raise FrameError("encode", f"{self.name}.{name} is not finite: {v}")
+                if not math.isfinite(v):
+                    raise FrameError("encode", f"{self.name}.{name} is not finite: {v}")
+                if not lo <= v <= hi:
                     raise FrameError("encode", f"{self.name}.{name}={v} outside "
                                                f"[{s.minimum}, {s.maximum}]")
-                if not math.isfinite(v):  # an unbounded signal given an infinity
-                    raise FrameError("encode", f"{self.name}.{name} is not finite: {v}")
                 raw = round((v - offset) / scale)
             else:
                 raw = int(v)
@@ -131,7 +130,7 @@ class MessageLayout:
         checked = self.checked
         out: dict[str, float] = {}
         for name, start, mask, is_float, sign_bit, span, scale, offset, integer, lo, hi, s \
-                in self._unplan:
+                in self._decoding:
             raw = (word >> start) & mask
             if is_float:
                 out[name] = _F32.unpack(_U32.pack(raw))[0]

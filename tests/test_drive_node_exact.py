@@ -37,12 +37,15 @@ def test_every_watchdog_trip_is_counted_and_logged(caplog: pytest.LogCaptureFixt
 
 # -- what the node says and counts, frame by frame ----------------------------------------
 class Wire:
-    """The node's bus, as a list of what it sent."""
+    """The node's bus, as a list of what it sent; with ``fail``, every send fails (ENOBUFS)."""
 
-    def __init__(self) -> None:
+    def __init__(self, fail: bool = False) -> None:
         self.sent: list[can.Message] = []
+        self.fail = fail
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if self.fail:
+            raise can.CanOperationError("No buffer space available")
         self.sent.append(msg)
 
     def frames(self, name: str) -> list[dict[str, float]]:

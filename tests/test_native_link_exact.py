@@ -8,12 +8,12 @@ from __future__ import annotations
 
 import math
 
-import can
 import cantools
 import pytest
 
 from sarcd.link.native import DRIVE_HEARTBEAT_MAX_HZ, NativeLink, native_frames
 from sarcd.protocol import Protocol
+from tests.test_drive_node_exact import Wire
 
 PROTO = Protocol()
 DB = cantools.database.load_file(str(PROTO.dbc_path))
@@ -21,17 +21,6 @@ DB = cantools.database.load_file(str(PROTO.dbc_path))
 
 def as_node_1(can_id: int) -> int:
     return can_id & ~0xF | 1 if can_id & ~0xF != 0x100 else can_id
-
-
-class Wire:
-    def __init__(self, fail: bool = False) -> None:
-        self.sent: list[can.Message] = []
-        self.fail = fail
-
-    def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        if self.fail:
-            raise can.CanOperationError("No buffer space available")
-        self.sent.append(msg)
 
 
 def link(nodes=(2,), fail: bool = False) -> tuple[NativeLink, Wire, list[tuple]]:

@@ -30,10 +30,12 @@ from bench import buses  # noqa: E402
 from bench.progress import Progress  # noqa: E402
 from bench.sleep_baseline import measure  # noqa: E402
 from bench.transport import bare_cycle  # noqa: E402
-from sarcd import rig, rt, sim, trajectory  # noqa: E402
+from sarcd.control import trajectory  # noqa: E402
 from sarcd.daemon import DaemonConfig, bus_load_pct  # noqa: E402
 from sarcd.daemon.settings import AxisConfig  # noqa: E402
-from sarcd.metrics import summary as record_summary  # noqa: E402
+from sarcd.host import rt  # noqa: E402
+from sarcd.rehearsal import rig, sim  # noqa: E402
+from sarcd.results.metrics import summary as record_summary  # noqa: E402
 from sarcd.schema import build  # noqa: E402
 
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import os
 import sys
 
-from sarcd import rig
+from sarcd.rehearsal import rig
 
 
 def pick(script: str) -> rig.Bus:

@@ -19,9 +19,11 @@ from collections import deque
 from dataclasses import replace
 from pathlib import Path
 
-from sarcd import config, sim, trajectory
+from sarcd import config
+from sarcd.control import trajectory
+from sarcd.plant.encoder import position_from_counts
 from sarcd.plant.plant import Plant
-from sarcd.units import position_from_counts
+from sarcd.rehearsal import sim
 
 CURRENT_STEP = 0.002  # A: 1/1000 of 0.2 Nm at 0.1 Nm/A (the emulated drive's defaults)
 

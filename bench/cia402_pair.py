@@ -5,11 +5,11 @@ a private network namespace. bench/profiles.py runs the same through sarcd itsel
         [--plant-rate HZ] [--interface socketcan --channel vcan0]
 
 The master process runs the SARC law of config/paper.yaml on Cia402Link's seam (SYNC, TPDOs,
-law, RPDO) on absolute deadlines (sarcd.loop.Deadlines); the drive process serves the emulated
-CiA 402 drives with the paper's plant. Missed feedback holds the last command, as sarcd does. It
-prints the RMS error over [T/2, T] next to `sarc-sim` sampled with and without the one-cycle
-command delay (bench/cia402_delay.py), with the loop's own counts (cycles, overruns, skipped
-slots, missed samples), and writes JSON (default bench/results/cia402_pair.json).
+law, RPDO) on absolute deadlines (sarcd.daemon.loop.Deadlines); the drive process serves the
+emulated CiA 402 drives with the paper's plant. Missed feedback holds the last command, as
+sarcd does. It prints the RMS error over [T/2, T] next to `sarc-sim` sampled with and without
+the one-cycle command delay (bench/cia402_delay.py), with the loop's own counts (cycles,
+overruns, skipped slots, missed samples), and writes JSON (default bench/results/cia402_pair.json).
 """
 
 from __future__ import annotations
@@ -26,13 +26,15 @@ from pathlib import Path
 
 from bench.cia402_delay import run as sim_run
 from drive_emulator.cia402 import Cia402Config, Cia402Drive, serve
-from sarcd import config, rig, sim, trajectory
-from sarcd.bus import open_bus
+from sarcd import config
 from sarcd.config import BusConfig
+from sarcd.control import trajectory
+from sarcd.daemon.loop import Deadlines
+from sarcd.host.bus import open_bus
+from sarcd.host.rt import freeze_heap
 from sarcd.link.base import LinkError
 from sarcd.link.cia402 import Cia402Link, Cia402LinkConfig
-from sarcd.loop import Deadlines
-from sarcd.rt import freeze_heap
+from sarcd.rehearsal import rig, sim
 
 ROOT = Path(__file__).resolve().parent.parent
 

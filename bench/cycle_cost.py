@@ -32,7 +32,7 @@ from drive_emulator.config import EmulatorConfig  # noqa: E402
 from drive_emulator.node import DriveNode  # noqa: E402
 from sarcd.daemon import Daemon, DaemonConfig  # noqa: E402
 from sarcd.daemon.settings import AxisConfig  # noqa: E402
-from sarcd.protocol import Protocol  # noqa: E402
+from sarcd.frames.native import Protocol  # noqa: E402
 
 
 class SimClock:

@@ -26,12 +26,13 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
-from sarcd import sim, trajectory  # noqa: E402
-from sarcd.metrics import summary  # noqa: E402
+from sarcd.control import trajectory  # noqa: E402
 from sarcd.plant.encoder import counts  # noqa: E402
 from sarcd.plant.friction import FrictionModel  # noqa: E402
 from sarcd.plant.lugre import LugreParams  # noqa: E402
 from sarcd.plant.plant import Plant, PlantParams  # noqa: E402
+from sarcd.rehearsal import sim  # noqa: E402
+from sarcd.results.metrics import summary  # noqa: E402
 from sarcd.schema import as_dict  # noqa: E402
 
 

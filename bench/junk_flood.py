@@ -34,9 +34,9 @@ sys.path.insert(0, str(HERE.parent))
 
 from bench import buses  # noqa: E402
 from bench.sleep_baseline import measure  # noqa: E402
-from sarcd import rig  # noqa: E402
+from sarcd.frames.native import NODE_MASK, Protocol  # noqa: E402
 from sarcd.inspect.busstats import worst_case_bits  # noqa: E402
-from sarcd.protocol import NODE_MASK, Protocol  # noqa: E402
+from sarcd.rehearsal import rig  # noqa: E402
 
 MAX_JUNK_SHARE = 0.2  # of the bitrate, worst-case stuffing
 BITRATE = 1_000_000

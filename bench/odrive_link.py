@@ -35,9 +35,12 @@ ROOT = HERE.parent
 sys.path.insert(0, str(ROOT))
 
 from drive_emulator.odrive import ODriveAxis, ODriveConfig  # noqa: E402
-from sarcd import config, metrics, rig, sim, trajectory  # noqa: E402
+from sarcd import config  # noqa: E402
+from sarcd.control import trajectory  # noqa: E402
 from sarcd.link.base import LinkError  # noqa: E402
 from sarcd.link.odrive import ODriveLink, ODriveLinkConfig  # noqa: E402
+from sarcd.rehearsal import rig, sim  # noqa: E402
+from sarcd.results import metrics  # noqa: E402
 
 
 def _fifo(prio: int | None) -> None:

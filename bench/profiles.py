@@ -33,8 +33,9 @@ from bench import buses  # noqa: E402
 from bench.cia402_delay import run as delayed_sim  # noqa: E402
 from bench.progress import Progress  # noqa: E402
 from bench.sleep_baseline import measure  # noqa: E402
-from sarcd import rig, rt, sim  # noqa: E402
-from sarcd.metrics import summary as record_summary  # noqa: E402
+from sarcd.host import rt  # noqa: E402
+from sarcd.rehearsal import rig, sim  # noqa: E402
+from sarcd.results.metrics import summary as record_summary  # noqa: E402
 
 CASES = {
     # name: (sarcd link section, emulator profile section)

@@ -15,7 +15,7 @@ import statistics
 from dataclasses import replace
 from pathlib import Path
 
-from sarcd import sim
+from sarcd.rehearsal import sim
 
 
 def main() -> None:

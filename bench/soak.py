@@ -32,8 +32,9 @@ ROOT = HERE.parent
 sys.path.insert(0, str(ROOT))
 
 from bench.progress import Progress  # noqa: E402
-from sarcd import sim, trajectory  # noqa: E402
-from sarcd.metrics import current_rms_diff  # noqa: E402
+from sarcd.control import trajectory  # noqa: E402
+from sarcd.rehearsal import sim  # noqa: E402
+from sarcd.results.metrics import current_rms_diff  # noqa: E402
 
 ESTIMATES = ("J_hat", "Bk_hat", "tau_st_hat", "psi1_hat", "psi2_hat", "psi3_hat", "psi4_hat",
              "rho_hat")

@@ -27,8 +27,8 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
 from bench import buses  # noqa: E402
-from sarcd import rig  # noqa: E402
-from sarcd.loop import Deadlines  # noqa: E402
+from sarcd.daemon.loop import Deadlines  # noqa: E402
+from sarcd.rehearsal import rig  # noqa: E402
 
 BATCH = 50  # frames in flight at once: well inside a socket's receive buffer
 SYNC, ANSWER, COMMAND, STOP = 0x080, 0x180, 0x200, 0x7F0  # the answer and command IDs + node

@@ -7,8 +7,8 @@ import time
 from collections.abc import Callable, Sequence
 
 from drive_emulator.node import DriveNode
-from sarcd.protocol import NODE_MASK
-from sarcd.rt import freeze_heap
+from sarcd.frames.native import NODE_MASK
+from sarcd.host.rt import freeze_heap
 
 
 class DriveBank:

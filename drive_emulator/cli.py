@@ -21,8 +21,7 @@ from drive_emulator.config import PROFILES, DriveProfile, EmulatorConfig, check_
 from drive_emulator.faults import FaultConfig
 from drive_emulator.node import DriveNode, receive_ids
 from drive_emulator.profiles import serve_profile
-from sarcd import config, rt
-from sarcd.bus import BusOpenError, open_bus
+from sarcd import config
 from sarcd.cli.common import (
     EXIT_OK,
     EXIT_RUNTIME,
@@ -32,7 +31,9 @@ from sarcd.cli.common import (
     realtime_from_flags,
     setup_logging,
 )
-from sarcd.protocol import Protocol
+from sarcd.frames.native import Protocol
+from sarcd.host import rt
+from sarcd.host.bus import BusOpenError, open_bus
 from sarcd.schema import ConfigError, as_dict
 
 log = logging.getLogger("drive-emulator")

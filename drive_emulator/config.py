@@ -10,9 +10,9 @@ from drive_emulator.faults import FaultConfig
 from drive_emulator.odrive import ODriveConfig
 from sarcd import config
 from sarcd.config import BusConfig
+from sarcd.host.rt import RealtimeConfig
 from sarcd.link.profiles import NODE_RANGE
 from sarcd.plant.plant import PlantParams
-from sarcd.rt import RealtimeConfig
 from sarcd.schema import ConfigError, Tagged, option
 
 

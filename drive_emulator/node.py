@@ -19,10 +19,10 @@ import can
 from drive_emulator.config import EmulatorConfig
 from drive_emulator.faults import Injector
 from drive_emulator.plant_clock import PlantClock
+from sarcd.frames.native import FrameError, Protocol
+from sarcd.frames.states import DriveFault, DriveState
+from sarcd.host.rt import freeze_heap
 from sarcd.plant.plant import Plant
-from sarcd.protocol import FrameError, Protocol
-from sarcd.rt import freeze_heap
-from sarcd.states import DriveFault, DriveState
 
 log = logging.getLogger("drive-emulator")
 

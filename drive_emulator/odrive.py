@@ -28,12 +28,12 @@ import can
 
 from drive_emulator.odrive_state import ODriveParams, ODriveState
 from drive_emulator.plant_clock import PlantClock
-from sarcd.odrive_protocol import odrive_protocol
+from sarcd.frames.odrive import odrive_protocol
+from sarcd.plant.encoder import position_from_counts
 
 # The one place the plant is imported from (it moves to sarcd.plant.plant on the axes branch).
 from sarcd.plant.plant import Plant, PlantParams
 from sarcd.schema import option
-from sarcd.units import position_from_counts
 
 log = logging.getLogger("drive-emulator.odrive")
 

@@ -14,7 +14,7 @@ import can
 from drive_emulator.cia402 import Cia402Drive, serve
 from drive_emulator.config import EmulatorConfig
 from drive_emulator.odrive import ODriveAxis
-from sarcd.bus import open_bus
+from sarcd.host.bus import open_bus
 
 
 def serve_profile(bus: can.BusABC, cfg: EmulatorConfig, drives: Sequence[EmulatorConfig],

@@ -12,8 +12,7 @@ from typing import Any, TypeVar
 
 import yaml
 
-from sarcd import trajectory
-from sarcd.control import LAWS, Controller, PDParams, SarcParams
+from sarcd.control import LAWS, Controller, PDParams, SarcParams, trajectory
 from sarcd.control.sarc import PAPER_SAFEGUARDS
 from sarcd.schema import ConfigError, as_dict, build, option
 

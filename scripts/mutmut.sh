@@ -7,7 +7,7 @@
 # shared machine it runs 6-50 mutants a minute, 1755 in all.
 #
 #   bash scripts/mutmut.sh            # the selection below
-#   bash scripts/mutmut.sh 'sarcd.loop.*'   # or any mutmut name globs
+#   bash scripts/mutmut.sh 'sarcd.daemon.loop.*'   # or any mutmut name globs
 #   bash scripts/mutmut.sh --report [globs]   # the score and survivors of the last runs, no run
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -28,7 +28,7 @@ SELECTION=(
   'sarcd.link.native.xǁNativeLinkǁarm__*' 'sarcd.link.native.xǁNativeLinkǁstart_cycle__*'
   'sarcd.link.native.xǁNativeLinkǁheartbeat__*' 'sarcd.link.native.xǁNativeLinkǁframes__*'
   'sarcd.link.native.x_native_frames__*'
-  'sarcd.loop.xǁDeadlinesǁ*' 'sarcd.loop.xǁRateLimitedLogǁwarn__*'
+  'sarcd.daemon.loop.xǁDeadlinesǁ*' 'sarcd.daemon.loop.xǁRateLimitedLogǁwarn__*'
   'sarcd.control.sarc.xǁSarcControllerǁstep__*' 'sarcd.control.pd.xǁPDControllerǁstep__*'
   'drive_emulator.node.xǁDriveNodeǁhandle__*' 'drive_emulator.node.xǁDriveNodeǁon_command__*'
   'drive_emulator.node.xǁDriveNodeǁtrip__*' 'drive_emulator.node.xǁDriveNodeǁtick__*'

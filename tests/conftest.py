@@ -7,8 +7,8 @@ from dataclasses import replace
 
 import pytest
 
-from sarcd import sim
-from sarcd.metrics import summary
+from sarcd.rehearsal import sim
+from sarcd.results.metrics import summary
 
 
 @pytest.fixture(autouse=True)

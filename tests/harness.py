@@ -16,7 +16,7 @@ from bench.inprocess import (
     drives,
     new_channel,
 )
-from sarcd.protocol import Protocol
+from sarcd.frames.native import Protocol
 
 __all__ = ["PROTO", "STALL_S", "TOLERANT_DRIVE", "Spy", "daemon", "daemon_config", "drive",
            "drives", "new_channel", "settled_rms"]

@@ -10,15 +10,17 @@ from pathlib import Path
 import pytest
 
 from drive_emulator.config import DriveParams, EmulatorConfig, drives_of
-from sarcd import config, sim, trajectory
-from sarcd.bus import open_bus
+from sarcd import config
 from sarcd.config import BusConfig
+from sarcd.control import trajectory
 from sarcd.daemon import DaemonConfig, bus_load_pct, check
 from sarcd.daemon.settings import AxisConfig, axes_of, link_frames, reload_changes
+from sarcd.host.bus import open_bus
 from sarcd.link.base import receive_ids
-from sarcd.metrics import summary as record_summary
 from sarcd.plant.motor import MotorParams
 from sarcd.plant.plant import PlantParams
+from sarcd.rehearsal import sim
+from sarcd.results.metrics import summary as record_summary
 from sarcd.schema import ConfigError
 from tests.harness import Spy, daemon, daemon_config, drives, new_channel, settled_rms
 

@@ -20,7 +20,7 @@ from canopen.sdo import SdoAbortedError
 
 from drive_emulator.cia402 import NMT_PRE_OPERATIONAL, Cia402Config, Cia402Drive, serve
 from drive_emulator.cia402_power import PowerState
-from sarcd.bus import DropOwnEchoes
+from sarcd.host.bus import DropOwnEchoes
 from sarcd.link.base import LinkError, Sample
 from sarcd.link.cia402 import Cia402Link, Cia402LinkConfig, interpolation_period
 from sarcd.schema import ConfigError, build, describe

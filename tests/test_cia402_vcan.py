@@ -17,9 +17,9 @@ from pathlib import Path
 import cantools
 import pytest
 
-from sarcd import rig
 from sarcd.inspect.candump import parse_line
-from sarcd.record import read_csv
+from sarcd.rehearsal import rig
+from sarcd.results.record import read_csv
 from tests.harness import settled_rms
 from tests.test_link_twoproc import VCAN_RATE, scenario
 

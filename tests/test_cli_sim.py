@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from sarcd.cli import sim as cli
-from sarcd.record import read_csv
+from sarcd.results.record import read_csv
 
 
 def test_json_record_and_plots(tmp_path: Path) -> None:

@@ -15,7 +15,7 @@ import logging
 import pytest
 
 from sarcd.daemon.axis import ENABLE_GRACE
-from sarcd.states import ControllerFault, ControllerState
+from sarcd.frames.states import ControllerFault, ControllerState
 from tests.busrig import commands, from_last_sync, off
 from tests.simrig import SimBus, run, sim_config
 

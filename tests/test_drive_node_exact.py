@@ -11,7 +11,7 @@ import pytest
 from drive_emulator.config import DriveParams, EmulatorConfig
 from drive_emulator.faults import FaultConfig
 from drive_emulator.node import DISABLED, ENABLED, FAULT, DriveNode
-from sarcd.states import DriveFault, DriveState
+from sarcd.frames.states import DriveFault, DriveState
 from tests.harness import PROTO
 from tests.test_drive_node import cmd, frame
 

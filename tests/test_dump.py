@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 
 from sarcd.cli import dump
+from sarcd.frames.native import Protocol
 from sarcd.inspect.busstats import TrafficStats, frame_bits, stuff_bits
 from sarcd.inspect.candump import LogFormatError, format_line, parse_line, read_log
 from sarcd.inspect.decode import decode
-from sarcd.protocol import Protocol
 from tests import simrig
 from tests.harness import daemon, daemon_config, drive, new_channel
 
@@ -223,7 +223,7 @@ def test_plot_from_a_session_log_and_from_a_record(session, tmp_path: Path) -> N
     # The record rebuilt from the frames has the error the daemon measured.
     from sarcd.daemon import DaemonConfig
     from sarcd.inspect import logrecord
-    from sarcd.metrics import summary as record_summary
+    from sarcd.results.metrics import summary as record_summary
 
     cfg = DaemonConfig()
     cols = logrecord.from_frames((decode(PROTO, m) for m in read_log(path)), 1,
@@ -316,8 +316,9 @@ def two_axis_session(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Pa
 
 
 def test_plot_of_a_two_axis_log_has_a_row_per_node(two_axis_session, tmp_path: Path) -> None:
-    from sarcd import config, plots
+    from sarcd import config
     from sarcd.daemon import DaemonConfig
+    from sarcd.results import plots
 
     log, yaml, kept = two_axis_session
     cfg = config.load(DaemonConfig, yaml)

@@ -13,7 +13,7 @@ import can
 import pytest
 from can.interfaces.udp_multicast.utils import pack_message, unpack_message
 
-from sarcd.bus import DropOwnEchoes
+from sarcd.host.bus import DropOwnEchoes
 
 
 class Group:

@@ -7,9 +7,9 @@ import pytest
 
 from drive_emulator import cli
 from drive_emulator.node import receive_ids
-from sarcd.bus import BusOpenError, open_bus
 from sarcd.config import BusConfig
-from sarcd.protocol import Protocol
+from sarcd.frames.native import Protocol
+from sarcd.host.bus import BusOpenError, open_bus
 
 PROTO = Protocol()
 

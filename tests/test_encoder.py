@@ -6,8 +6,7 @@ import math
 
 import pytest
 
-from sarcd.plant.encoder import EncoderParams, VelocityTracker, counts
-from sarcd.units import position_from_counts
+from sarcd.plant.encoder import EncoderParams, VelocityTracker, counts, position_from_counts
 
 
 def test_counts_quantise_and_centre_round_trips() -> None:

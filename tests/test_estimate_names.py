@@ -10,13 +10,13 @@ from dataclasses import replace
 import can
 import pytest
 
-from sarcd import sim
 from sarcd.control import ESTIMATES, LAWS
 from sarcd.control.base import Reference
 from sarcd.daemon.telemetry import STATUS, TelemetrySender
+from sarcd.frames.native import Protocol
 from sarcd.link.native import NativeLink
-from sarcd.protocol import Protocol
-from sarcd.record import COLUMNS, Recorder, row, write_csv
+from sarcd.rehearsal import sim
+from sarcd.results.record import COLUMNS, Recorder, row, write_csv
 from tests.conftest import run_summary
 
 TELEMETRY = ("ControllerStatus", "ControllerTelemetry", "ControllerEffort")

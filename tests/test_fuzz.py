@@ -11,10 +11,11 @@ import pytest
 import yaml
 from hypothesis import HealthCheck, example, given, settings
 
-from sarcd import config, trajectory
+from sarcd import config
+from sarcd.control import trajectory
 from sarcd.control.base import Reference
 from sarcd.daemon import Daemon, DaemonConfig
-from sarcd.protocol import FrameError, Protocol
+from sarcd.frames.native import FrameError, Protocol
 from sarcd.schema import ConfigError
 from tests import simrig
 from tests.harness import daemon_config

@@ -20,14 +20,14 @@ import pytest
 from drive_emulator.cia402 import Cia402Config, Cia402Drive, serve
 from drive_emulator.odrive import ODriveConfig, serving
 from drive_emulator.odrive_state import DRV_FAULT
-from sarcd import sim
 from sarcd.daemon import Daemon, DaemonConfig
+from sarcd.frames.odrive import odrive_protocol
+from sarcd.frames.states import ControllerState
 from sarcd.link.cia402 import CW_ENABLE_OPERATION, CW_QUICK_STOP, SW_FAULT, Cia402LinkConfig
 from sarcd.link.odrive import IDLE, ODriveLinkConfig
 from sarcd.link.profiles import LinkSpec
-from sarcd.metrics import summary as record_summary
-from sarcd.odrive_protocol import odrive_protocol
-from sarcd.states import ControllerState
+from sarcd.rehearsal import sim
+from sarcd.results.metrics import summary as record_summary
 from tests.harness import PROTO, STALL_S, daemon_config, new_channel, settled_rms
 
 RATE, DURATION = 500.0, 4.0

@@ -28,8 +28,8 @@ from pathlib import Path
 
 import pytest
 
-from sarcd import rig
-from sarcd.record import read_csv
+from sarcd.rehearsal import rig
+from sarcd.results.record import read_csv
 from tests.harness import settled_rms
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -143,8 +143,9 @@ def sim_rms_half(node: int, rate: float, bus: str, n_axes: int) -> float:
     """Axis ``node``'s own sarc-sim sampled run: its reference, its motor, the run's rate."""
     from dataclasses import replace
 
-    from sarcd import sim, trajectory
-    from sarcd.metrics import summary as record_summary
+    from sarcd.control import trajectory
+    from sarcd.rehearsal import sim
+    from sarcd.results.metrics import summary as record_summary
     from sarcd.schema import build
     from tests.twoproc import AXES, AXES_DURATION, plant_rate
 

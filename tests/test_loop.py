@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from sarcd.loop import Deadlines, Histogram
+from sarcd.daemon.loop import Deadlines, Histogram
 
 
 class FakeClock:
@@ -52,7 +52,7 @@ def test_histogram_percentiles() -> None:
 
 
 def test_bounded_recorder_keeps_the_newest_rows_in_order() -> None:
-    from sarcd.record import COLUMNS, Recorder
+    from sarcd.results.record import COLUMNS, Recorder
 
     rec = Recorder(maxlen=5)
     assert len(rec) == 0 and len(rec.columns()["t"]) == 0

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from sarcd.loop import Deadlines
+from sarcd.daemon.loop import Deadlines
 from tests.test_loop import FakeClock
 
 T = 0.004

@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 
 from drive_emulator.config import EmulatorConfig
 from drive_emulator.node import DriveNode
-from sarcd import config, sim
+from sarcd import config
 from sarcd.plant.friction import (
     FrictionModel,
     FrictionParams,
@@ -26,6 +26,7 @@ from sarcd.plant.friction import (
 from sarcd.plant.lugre import G_FLOOR, LugreParams, bristle, step
 from sarcd.plant.motor import Motor, MotorParams
 from sarcd.plant.plant import Plant
+from sarcd.rehearsal import sim
 from sarcd.schema import ConfigError, as_dict, build
 from tests.harness import PROTO, Spy, new_channel
 

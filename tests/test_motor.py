@@ -7,11 +7,13 @@ from dataclasses import replace
 
 import pytest
 
-from sarcd import config, sim, trajectory
+from sarcd import config
+from sarcd.control import trajectory
+from sarcd.plant.encoder import position_from_counts
 from sarcd.plant.friction import FrictionParams, Hysteresis, breakaway, residual, slipping
 from sarcd.plant.motor import Motor, MotorParams
 from sarcd.plant.plant import Plant, PlantParams
-from sarcd.units import position_from_counts
+from sarcd.rehearsal import sim
 
 FS = 1.5 + 0.35 * math.sin(0.5)  # breakaway level of the paper's plant (beta2 = 0)
 

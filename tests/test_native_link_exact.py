@@ -11,8 +11,8 @@ import math
 import cantools
 import pytest
 
+from sarcd.frames.native import Protocol
 from sarcd.link.native import DRIVE_HEARTBEAT_MAX_HZ, NativeLink, native_frames
-from sarcd.protocol import Protocol
 from tests.test_drive_node_exact import Wire
 
 PROTO = Protocol()

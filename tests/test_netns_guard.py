@@ -7,7 +7,7 @@ import subprocess
 
 import pytest
 
-from sarcd import rig
+from sarcd.rehearsal import rig
 
 IP_LINK = {
     "lo": "1: lo: <LOOPBACK> mtu 65536 qdisc noop state DOWN mode DEFAULT group default qlen 1000"

@@ -11,7 +11,7 @@ import pytest
 
 from drive_emulator.odrive import ODriveAxis
 from drive_emulator.odrive_state import CLOSED_LOOP_CONTROL, IDLE, WATCHDOG_TIMER_EXPIRED
-from sarcd.odrive_protocol import odrive_protocol
+from sarcd.frames.odrive import odrive_protocol
 from tests.harness import new_channel
 from tests.odrive_harness import odrive_config
 

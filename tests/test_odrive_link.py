@@ -25,10 +25,10 @@ from drive_emulator.odrive_state import (
     IDLE,
     WATCHDOG_TIMER_EXPIRED,
 )
+from sarcd.frames.odrive import DBC_PATH, odrive_protocol
 from sarcd.inspect.candump import format_line
 from sarcd.link.base import LinkError, Sample
 from sarcd.link.odrive import ODriveLink, ODriveLinkConfig
-from sarcd.odrive_protocol import DBC_PATH, odrive_protocol
 from tests.harness import new_channel
 from tests.odrive_harness import odrive_config, odrives
 

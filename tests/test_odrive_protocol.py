@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sarcd.odrive_protocol import DBC_PATH, ODriveProtocol, odrive_protocol
+from sarcd.frames.odrive import DBC_PATH, ODriveProtocol, odrive_protocol
 
 OURS = cantools.database.load_file(str(DBC_PATH))
 REQUIRED = ("Heartbeat", "Estop", "Get_Error", "Set_Axis_State", "Get_Encoder_Estimates",

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from sarcd import rig
+from sarcd.rehearsal import rig
 
 ROOT = Path(__file__).resolve().parent.parent
 

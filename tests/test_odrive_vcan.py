@@ -19,10 +19,10 @@ from pathlib import Path
 
 import pytest
 
-from sarcd import rig
+from sarcd.frames.odrive import DBC_PATH, odrive_protocol
 from sarcd.inspect.candump import parse_line
-from sarcd.odrive_protocol import DBC_PATH, odrive_protocol
-from sarcd.record import read_csv
+from sarcd.rehearsal import rig
+from sarcd.results.record import read_csv
 from tests.harness import settled_rms
 from tests.test_link_twoproc import VCAN_RATE, scenario
 

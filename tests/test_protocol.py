@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from sarcd.protocol import DEFAULT_DBC, FrameError, Protocol
+from sarcd.frames.native import DEFAULT_DBC, FrameError, Protocol
 
 P = Protocol()
 NAMES = ("Sync", "CurrentCommand", "DriveFeedback", "DriveStatus", "ControllerStatus")
@@ -104,7 +104,7 @@ def test_canmatrix_loads_the_dbc() -> None:
     ("DriveStatus", "State", "DriveState"), ("DriveStatus", "FaultCode", "DriveFault")])
 def test_state_and_fault_enums_are_the_dbc_value_tables(message: str, signal: str,
                                                         enum: str) -> None:
-    from sarcd import states
+    from sarcd.frames import states
 
     table = P[message].by_name[signal].choices
     # The DBC's "None" is the enum's NoFault (None is Python's).

@@ -7,7 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from sarcd import config, sim, trajectory
+from sarcd import config
+from sarcd.control import trajectory
+from sarcd.rehearsal import sim
 from sarcd.schema import ConfigError
 
 

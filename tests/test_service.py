@@ -16,9 +16,10 @@ from pathlib import Path
 
 import pytest
 
-from sarcd import rig, rt
 from sarcd.daemon import bus_load_pct
-from sarcd.notify import Notifier
+from sarcd.host import rt
+from sarcd.host.notify import Notifier
+from sarcd.rehearsal import rig
 from tests.harness import daemon, daemon_config, drive, new_channel
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -214,8 +215,8 @@ def test_realtime_unprivileged_process_warns_and_runs() -> None:
         code = (f"import logging,sys; sys.path.insert(0, {tmp!r});"
                 "logging.basicConfig(stream=sys.stderr);"
                 "import sarcd; assert sarcd.__file__.startswith(sys.path[0]), sarcd.__file__;"
-                "from sarcd import rt; print(rt.apply(rt.RealtimeConfig(sched_fifo_priority=50,"
-                " mlockall=True, timer_slack_ns=1000)))")
+                "from sarcd.host import rt; print(rt.apply(rt.RealtimeConfig("
+                "sched_fifo_priority=50, mlockall=True, timer_slack_ns=1000)))")
         p = subprocess.run(["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups",
                             "--inh-caps=-all", "--bounding-set=-all", "prlimit", "--rtprio=0",
                             "--memlock=65536", "/usr/bin/python3", "-c", code],

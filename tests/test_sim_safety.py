@@ -21,10 +21,11 @@ import pytest
 from drive_emulator.config import EmulatorConfig
 from drive_emulator.faults import FaultConfig
 from drive_emulator.node import FAULT as DRIVE_FAULT
-from sarcd import config, sim
+from sarcd import config
 from sarcd.config import BusConfig
 from sarcd.daemon import Daemon, DaemonConfig, StartupError
 from sarcd.daemon.settings import INHERITED, AxisConfig
+from sarcd.rehearsal import sim
 from tests.busrig import commands, cycles, from_last_sync, off
 from tests.conftest import run_summary
 from tests.harness import PROTO
@@ -581,7 +582,7 @@ def test_the_non_finite_and_conflict_faults_say_what_was_seen(
 
 def test_a_warning_kind_speaks_again_exactly_one_interval_later(
         caplog: pytest.LogCaptureFixture) -> None:
-    from sarcd.loop import RateLimitedLog
+    from sarcd.daemon.loop import RateLimitedLog
 
     now = [0.0]
     log = logging.getLogger("sarcd.test_rate_limit")

@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 
 from bench.soak import scenarios, soak_report
-from sarcd import sim
+from sarcd.rehearsal import sim
 
 
 @pytest.fixture(scope="module")

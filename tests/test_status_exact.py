@@ -13,10 +13,10 @@ import can
 import pytest
 
 from sarcd.daemon import Daemon
+from sarcd.frames.states import ControllerFault, ControllerState
 from sarcd.link.cia402 import Cia402LinkConfig
 from sarcd.link.odrive import ODriveLinkConfig
 from sarcd.link.profiles import LinkSpec
-from sarcd.states import ControllerFault, ControllerState
 from tests.harness import PROTO, daemon_config
 
 NODE = 5

@@ -19,11 +19,11 @@ from sarcd.cli import dump
 from sarcd.cli.top import Replay
 from sarcd.daemon import bus_load_pct
 from sarcd.daemon.telemetry import LoopRate, PeriodFigures, clipped
+from sarcd.frames.native import Protocol
 from sarcd.inspect.candump import format_line, read_log
 from sarcd.inspect.decode import decode
 from sarcd.inspect.top import TopModel
 from sarcd.inspect.topview import format_table
-from sarcd.protocol import Protocol
 from tests.harness import daemon, daemon_config, drives, new_channel
 from tests.test_axes import two_axis_config
 from tests.test_link_twoproc import BUSES, scenario

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from sarcd import trajectory as tr
+from sarcd.control import trajectory as tr
 
 
 def spec(kind: str, **kw: object) -> tr.TrajectorySpec:

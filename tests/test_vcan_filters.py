@@ -12,13 +12,13 @@ import can
 import pytest
 
 from drive_emulator.node import receive_ids as drive_receive_ids
-from sarcd import rig
-from sarcd.bus import open_bus
 from sarcd.config import BusConfig
 from sarcd.daemon import DaemonConfig
 from sarcd.daemon.settings import AxisConfig, link_frames
+from sarcd.frames.native import NODE_MASK, Protocol
+from sarcd.host.bus import open_bus
 from sarcd.link.base import receive_ids
-from sarcd.protocol import NODE_MASK, Protocol
+from sarcd.rehearsal import rig
 
 pytestmark = [pytest.mark.vcan,
               pytest.mark.skipif(not rig.have_vcan(), reason="no SocketCAN vcan0 here (the vcan "

@@ -25,12 +25,12 @@ from pathlib import Path
 import can
 import yaml
 
-from sarcd import rig
-from sarcd.bus import open_bus
 from sarcd.config import BusConfig
+from sarcd.frames.native import Protocol
+from sarcd.host.bus import open_bus
 from sarcd.link.cia402 import Cia402LinkConfig
 from sarcd.plant.plant import PlantParams
-from sarcd.protocol import Protocol
+from sarcd.rehearsal import rig
 
 # sarcd options every scenario passes (set from --sarcd-config).
 SARCD_EXTRA: list[str] = []

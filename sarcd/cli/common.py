@@ -13,7 +13,7 @@ from typing import Any
 
 from sarcd import __version__
 from sarcd.config import override
-from sarcd.rt import RealtimeConfig
+from sarcd.host.rt import RealtimeConfig
 
 EXIT_OK, EXIT_RUNTIME, EXIT_USAGE = 0, 1, 2
 

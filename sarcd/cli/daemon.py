@@ -19,8 +19,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from sarcd import config, rt
-from sarcd.bus import BusOpenError, open_bus
+from sarcd import config
 from sarcd.cli.common import (
     EXIT_OK,
     EXIT_RUNTIME,
@@ -33,9 +32,11 @@ from sarcd.cli.common import (
 )
 from sarcd.daemon import RUNNING, STATE_NAMES, Daemon, DaemonConfig, StartupError, check
 from sarcd.daemon.settings import axes_of, link_frames
+from sarcd.host import rt
+from sarcd.host.bus import BusOpenError, open_bus
+from sarcd.host.notify import Notifier
 from sarcd.link.base import receive_ids
-from sarcd.notify import Notifier
-from sarcd.record import write_csv
+from sarcd.results.record import write_csv
 from sarcd.schema import ConfigError
 
 log = logging.getLogger("sarcd")

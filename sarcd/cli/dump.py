@@ -19,15 +19,15 @@ from typing import TYPE_CHECKING, Any, TextIO
 import can
 
 from sarcd import config
-from sarcd.bus import BusOpenError, open_bus
 from sarcd.cli import top
 from sarcd.cli.common import EXIT_OK, EXIT_RUNTIME, EXIT_USAGE, Parser, missing_extra, setup_logging
 from sarcd.daemon import DaemonConfig
 from sarcd.daemon.settings import axes_of
+from sarcd.frames.native import DEFAULT_DBC, Protocol
+from sarcd.host.bus import BusOpenError, open_bus
 from sarcd.inspect.busstats import TrafficStats
 from sarcd.inspect.candump import LogFormatError, format_line, read_log
 from sarcd.inspect.decode import Decoded, decode
-from sarcd.protocol import DEFAULT_DBC, Protocol
 from sarcd.schema import ConfigError
 
 if TYPE_CHECKING:
@@ -184,8 +184,8 @@ def records(decoded: list[Decoded], cfg: DaemonConfig) -> dict[int, dict[str, np
 def plot(args: Any, decoded: list[Decoded], cfg: DaemonConfig) -> list[Path]:
     """The figures of every node decoded: one node's in DIR, several nodes' each in
     DIR/node<N>/ beside DIR/axes.png (one row per node)."""
-    from sarcd import plots
-    from sarcd.record import read_csv
+    from sarcd.results import plots
+    from sarcd.results.record import read_csv
 
     if Path(args.source).suffix.lower() == ".csv":
         return plots.render(read_csv(args.source), args.plot,

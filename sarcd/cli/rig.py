@@ -13,10 +13,10 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-from sarcd import rig, sim
 from sarcd.cli.common import EXIT_OK, EXIT_RUNTIME, Parser, missing_extra, setup_logging, write_json
-from sarcd.metrics import summary as sim_summary
-from sarcd.record import read_csv
+from sarcd.rehearsal import rig, sim
+from sarcd.results.metrics import summary as sim_summary
+from sarcd.results.record import read_csv
 
 log = logging.getLogger("sarc-rig")
 
@@ -99,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
     result["rms_error_half_ratio_to_sim"] = ratio
     write_json(str(out / "rig-result.json"), result)
     if not args.no_plot and result["record"] and Path(result["record"]).exists():
-        from sarcd import plots
+        from sarcd.results import plots
 
         plots.render(read_csv(result["record"]), out / "figures", label="sarcd over " + kind)
     if args.json:

@@ -8,7 +8,6 @@ import time
 from dataclasses import replace
 from typing import Any
 
-from sarcd import sim
 from sarcd.cli.common import (
     EXIT_OK,
     EXIT_RUNTIME,
@@ -19,8 +18,9 @@ from sarcd.cli.common import (
     write_json,
 )
 from sarcd.config import override
-from sarcd.metrics import summary
-from sarcd.record import write_csv
+from sarcd.rehearsal import sim
+from sarcd.results.metrics import summary
+from sarcd.results.record import write_csv
 from sarcd.schema import ConfigError
 
 log = logging.getLogger("sarc-sim")
@@ -106,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.record:
             write_csv(args.record, cols)
         if args.plot:
-            from sarcd import plots
+            from sarcd.results import plots
 
             pd_cols = None
             if scn.controller == "sarc":

@@ -12,10 +12,10 @@ from typing import Any
 
 import can
 
+from sarcd.frames.native import Protocol
 from sarcd.inspect.decode import Decoded, decode
 from sarcd.inspect.top import TopModel
 from sarcd.inspect.topview import Curses, JsonLines, PlainText, Renderer
-from sarcd.protocol import Protocol
 
 
 def renderer(json_lines: bool) -> Renderer:

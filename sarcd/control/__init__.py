@@ -1,4 +1,4 @@
-"""Control laws: pure step functions, no clock, no I/O."""
+"""Control laws and the references they track: pure code, no clock, no I/O."""
 
 from sarcd.control.base import Controller, Output, Reference
 from sarcd.control.pd import PDController, PDParams

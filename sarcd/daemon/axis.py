@@ -11,14 +11,14 @@ from collections import Counter
 from collections.abc import Callable
 from typing import Any
 
-from sarcd import config, trajectory
-from sarcd.control import Controller
+from sarcd import config
+from sarcd.control import Controller, trajectory
+from sarcd.daemon.loop import Histogram
 from sarcd.daemon.settings import AxisConfig
 from sarcd.daemon.telemetry import PeriodFigures
 from sarcd.link.base import Sample
-from sarcd.loop import Histogram
-from sarcd.metrics import summary as record_summary
-from sarcd.record import Recorder, row
+from sarcd.results.metrics import summary as record_summary
+from sarcd.results.record import Recorder, row
 
 Warn = Callable[..., None]
 

@@ -21,6 +21,7 @@ import can
 
 from sarcd.control import Controller
 from sarcd.daemon.axis import Axis, AxisFaultError
+from sarcd.daemon.loop import Deadlines, Histogram, RateLimitedLog
 from sarcd.daemon.settings import (
     DaemonConfig,
     ReloadError,
@@ -30,12 +31,11 @@ from sarcd.daemon.settings import (
     reload_changes,
 )
 from sarcd.daemon.telemetry import LoopRate, TelemetrySender
+from sarcd.frames.states import ControllerFault, ControllerState
+from sarcd.host.rt import freeze_heap
 from sarcd.link.base import Link, LinkError, Sample
 from sarcd.link.profiles import make_link
-from sarcd.loop import Deadlines, Histogram, RateLimitedLog
-from sarcd.record import Recorder
-from sarcd.rt import freeze_heap
-from sarcd.states import ControllerFault, ControllerState
+from sarcd.results.record import Recorder
 
 log = logging.getLogger("sarcd")
 

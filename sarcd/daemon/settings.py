@@ -8,11 +8,11 @@ from typing import Any
 
 from sarcd import config
 from sarcd.daemon.telemetry import telemetry_frames
+from sarcd.frames.native import Protocol
+from sarcd.host.rt import RealtimeConfig
 from sarcd.inspect.busstats import worst_case_bits
 from sarcd.link.base import FrameSpec
 from sarcd.link.profiles import KINDS, NATIVE, NODE_RANGE, LinkSpec, profile_frames
-from sarcd.protocol import Protocol
-from sarcd.rt import RealtimeConfig
 from sarcd.schema import ConfigError, option
 
 # The telemetry frames (dbc/sarcd.dbc) carry the node in the low 4 bits of their IDs, in every

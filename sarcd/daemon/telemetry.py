@@ -13,8 +13,8 @@ from collections.abc import Callable, Mapping, Sequence
 
 import can
 
+from sarcd.frames.native import MessageCodec, Protocol
 from sarcd.link.base import FrameSpec
-from sarcd.protocol import MessageCodec, Protocol
 
 MESSAGES = ("ControllerTelemetry", "ControllerEffort")
 STATUS = "ControllerStatus"  # the native link's heartbeat; ours in the other profiles

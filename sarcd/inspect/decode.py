@@ -11,7 +11,7 @@ from typing import Any
 
 import can
 
-from sarcd.protocol import FrameError, Protocol
+from sarcd.frames.native import FrameError, Protocol
 
 
 @dataclass

@@ -15,10 +15,10 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from sarcd import trajectory
+from sarcd.control import trajectory
 from sarcd.inspect.decode import Decoded
-from sarcd.record import COLUMNS
-from sarcd.units import position_from_counts
+from sarcd.plant.encoder import position_from_counts
+from sarcd.results.record import COLUMNS
 
 
 def from_frames(frames: Iterable[Decoded], node: int, counts_per_rev: int, period: float,

@@ -9,7 +9,7 @@ which the drive applies at the next SYNC. The PDO layouts are the ones ``arm`` w
 ``pdo_codec`` (proved byte-identical to python-canopen's PDO encoding).
 
 On a bus that hands a sender its own frames back (udp_multicast), the bus must come from
-``sarcd.bus.open_bus``, whose DropOwnEchoes removes them: our own SYNC or RPDO would otherwise
+``sarcd.host.bus.open_bus``, whose DropOwnEchoes removes them: our own SYNC or RPDO would otherwise
 be taken for another master's (ControllerConflict).
 """
 
@@ -29,14 +29,15 @@ from canopen.emcy import EmcyError
 from canopen.nmt import NmtError
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
+from sarcd.frames.codec import DBC_DIR
 from sarcd.link.base import FrameSpec, Link, LinkError, Sample
 from sarcd.link.pdo_codec import PdoCodec, entries_from_od
+from sarcd.plant.encoder import position_from_counts
 from sarcd.schema import option
-from sarcd.units import position_from_counts
 
 log = logging.getLogger("sarcd.cia402")
 
-DEFAULT_EDS = Path(__file__).resolve().parent.parent.parent / "dbc" / "cia402.eds"
+DEFAULT_EDS = DBC_DIR / "cia402.eds"
 
 DEVICE_PROFILE_402 = 402
 CST = 10

@@ -14,10 +14,10 @@ from typing import Any
 
 import can
 
+from sarcd.frames.native import FrameError, Protocol, SignalCodec
+from sarcd.frames.states import DriveFault, DriveState
 from sarcd.link.base import FrameSpec, Link, LinkError, Sample
-from sarcd.protocol import FrameError, Protocol, SignalCodec
-from sarcd.states import DriveFault, DriveState
-from sarcd.units import position_from_counts
+from sarcd.plant.encoder import position_from_counts
 
 BROADCAST = 0  # the node field of the Sync: every drive answers it
 DRIVE_HEARTBEAT_MAX_HZ = 100.0  # the DBC's DriveStatus rate bound, for the bus-load check

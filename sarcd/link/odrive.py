@@ -27,8 +27,8 @@ from dataclasses import dataclass
 
 import can
 
+from sarcd.frames.odrive import odrive_protocol
 from sarcd.link.base import FrameSpec, Link, LinkError, Sample
-from sarcd.odrive_protocol import odrive_protocol
 from sarcd.schema import option
 
 log = logging.getLogger("sarcd.link.odrive")

@@ -9,11 +9,11 @@ from dataclasses import dataclass
 
 import can
 
+from sarcd.frames.native import Protocol
 from sarcd.link.base import FrameSpec, Link
 from sarcd.link.cia402 import Cia402Link, Cia402LinkConfig
 from sarcd.link.native import NativeLink, native_frames
 from sarcd.link.odrive import ODriveLink, ODriveLinkConfig
-from sarcd.protocol import Protocol
 from sarcd.schema import Tagged
 
 

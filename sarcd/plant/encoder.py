@@ -26,6 +26,14 @@ def counts(params: EncoderParams, q: float) -> int:
     return math.floor(q / params.rad_per_count)
 
 
+def position_from_counts(count: int, counts_per_rev: int) -> float:
+    """Centre of the count's interval: the unbiased position for a floor quantiser.
+
+    The one conversion back from counts that the daemon's links and the simulator share.
+    """
+    return (count + 0.5) * (2.0 * math.pi / counts_per_rev)
+
+
 class VelocityTracker:
     """Type-3 tracking loop on the count stream, as resolver-to-digital converters run it.
 

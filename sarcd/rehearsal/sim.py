@@ -12,13 +12,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from sarcd import config, trajectory
+from sarcd import config
 from sarcd.config import CONFIG_DIR, LawConfig
+from sarcd.control import trajectory
+from sarcd.plant.encoder import position_from_counts
 from sarcd.plant.friction import residual
 from sarcd.plant.plant import Plant, PlantParams
-from sarcd.record import Recorder, row
+from sarcd.results.record import Recorder, row
 from sarcd.schema import option
-from sarcd.units import position_from_counts
 
 NAMED_SCENARIOS = {"paper": CONFIG_DIR / "paper.yaml"}
 

@@ -1,6 +1,6 @@
 """sarcd's DBC: the only place that knows its frame layouts.
 
-``dbc/sarcd.dbc`` is read once into the shift-and-mask codec of ``sarcd.dbc_codec``, with
+``dbc/sarcd.dbc`` is read once into the shift-and-mask codec of ``sarcd.frames.codec``, with
 physical values range-checked; ``tests/test_protocol.py`` proves it identical to cantools.
 Frame IDs are a function code plus the axis node id in the low 4 bits; the DBC holds node 1,
 except for a message it gives node field 0 (Sync): that one frame is for every node.
@@ -11,12 +11,12 @@ from __future__ import annotations
 from collections.abc import Mapping
 from pathlib import Path
 
-from sarcd.dbc_codec import FrameError, MessageLayout, SignalCodec, read_dbc
+from sarcd.frames.codec import DBC_DIR, FrameError, MessageLayout, SignalCodec, read_dbc
 
 __all__ = ["DEFAULT_DBC", "MAX_NODE", "NODE_MASK", "FrameError", "MessageCodec", "Protocol",
            "SignalCodec"]
 
-DEFAULT_DBC = Path(__file__).resolve().parent.parent / "dbc" / "sarcd.dbc"
+DEFAULT_DBC = DBC_DIR / "sarcd.dbc"
 NODE_BITS = 4
 NODE_MASK = (1 << NODE_BITS) - 1
 MAX_NODE = NODE_MASK

@@ -1,7 +1,7 @@
 """The ODrive CAN Simple codec, derived from ``dbc/odrive-cansimple.dbc``.
 
 The DBC holds node 0's messages; node N's frame ID is that ID + (N << 5) (``node_id << 5 |
-cmd_id``). The codec is ``sarcd.dbc_codec``'s, as for sarcd's own DBC;
+cmd_id``). The codec is ``sarcd.frames.codec``'s, as for sarcd's own DBC;
 ``tests/test_odrive_protocol.py`` proves it identical to cantools. Unlike the native DBC, most
 signals here are IEEE-754 float32, and values are not range-checked: the firmware takes any
 float.
@@ -14,12 +14,12 @@ from functools import cache
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from sarcd.dbc_codec import FrameError, MessageLayout, SignalCodec, read_dbc
+from sarcd.frames.codec import DBC_DIR, FrameError, MessageLayout, SignalCodec, read_dbc
 
 if TYPE_CHECKING:
     from cantools.database.can import Signal
 
-DBC_PATH = Path(__file__).resolve().parent.parent / "dbc" / "odrive-cansimple.dbc"
+DBC_PATH = DBC_DIR / "odrive-cansimple.dbc"
 CMD_BITS = 5
 CMD_MASK = (1 << CMD_BITS) - 1
 MAX_NODE = 0x3F

@@ -1,4 +1,4 @@
-"""The codec scaffolding of every DBC we speak (``sarcd.protocol``, ``sarcd.odrive_protocol``).
+"""The codec scaffolding of every DBC we speak (``sarcd.frames.native``, ``sarcd.frames.odrive``).
 
 cantools reads a DBC once; from its signal definitions a shift-and-mask codec is derived,
 because cantools' own encode/decode costs tens of microseconds a frame, too much at 1 kHz.
@@ -17,6 +17,9 @@ from pathlib import Path
 
 import cantools
 from cantools.database.can import Message, Signal
+
+# Where the frames are defined: the DBC files (and the CANopen EDS) at the top of the tree.
+DBC_DIR = Path(__file__).resolve().parents[2] / "dbc"
 
 _F32 = struct.Struct("<f")
 _U32 = struct.Struct("<I")

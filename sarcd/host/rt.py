@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 from sarcd.schema import option
 
-log = logging.getLogger("sarcd.rt")
+log = logging.getLogger("sarcd.host.rt")
 
 PR_SET_TIMERSLACK = 29
 MCL_CURRENT, MCL_FUTURE = 1, 2

@@ -1,0 +1,1 @@
+"""What the process takes from its host: the CAN bus, real-time scheduling, sd_notify."""

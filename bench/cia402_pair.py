@@ -24,17 +24,20 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from bench.cia402_delay import run as sim_run
-from drive_emulator.cia402 import Cia402Config, Cia402Drive, serve
-from sarcd import config
-from sarcd.config import BusConfig
-from sarcd.control import trajectory
-from sarcd.daemon.loop import Deadlines
-from sarcd.host.bus import open_bus
-from sarcd.host.rt import freeze_heap
-from sarcd.link.base import LinkError
-from sarcd.link.cia402 import Cia402Link, Cia402LinkConfig
-from sarcd.rehearsal import rig, sim
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
+
+from bench.cia402_delay import run as sim_run  # noqa: E402
+from drive_emulator.cia402 import Cia402Config, Cia402Drive, serve  # noqa: E402
+from sarcd import config  # noqa: E402
+from sarcd.config import BusConfig  # noqa: E402
+from sarcd.control import trajectory  # noqa: E402
+from sarcd.daemon.loop import Deadlines  # noqa: E402
+from sarcd.host.bus import open_bus  # noqa: E402
+from sarcd.host.rt import freeze_heap  # noqa: E402
+from sarcd.link.base import LinkError  # noqa: E402
+from sarcd.link.cia402 import Cia402Link, Cia402LinkConfig  # noqa: E402
+from sarcd.rehearsal import rig, sim  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 

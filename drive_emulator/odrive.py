@@ -109,8 +109,12 @@ class ODriveAxis:
         cpr = self.cfg.plant.encoder.counts_per_rev
         return position_from_counts(self.plant.feedback().counts, cpr) / TURN
 
+    def output_current(self) -> float:
+        """The current the axis drives into the motor now (A), as the other profiles name it."""
+        return self.axis.iq_setpoint(self.velocity())
+
     def advance_to(self, now: float) -> None:
-        self.plant_clock.advance_to(now, lambda: self.axis.iq_setpoint(self.velocity()))
+        self.plant_clock.advance_to(now, self.output_current)
 
     # -- frames ------------------------------------------------------------------------------
     def handle(self, msg: can.Message, now: float) -> None:

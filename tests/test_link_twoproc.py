@@ -38,9 +38,8 @@ VCAN_RATE = float(os.environ.get("SARC_VCAN_RATE", "500"))
 VCAN_CONFIGS = [arg for env, flag in (("SARC_VCAN_SARCD_CONFIG", "--sarcd-config"),
                                        ("SARC_VCAN_EMULATOR_CONFIG", "--emulator-config"))
                 for arg in ((flag, os.environ[env]) if os.environ.get(env) else ())]
-# A guest run is judged by what it executed (the share of its deadline slots that overran, and
-# for the converge run how late its cycles started: guest_loaded below): under LOADED it ran
-# the loop it was asked for; up to OVERLOADED each overrun adds a period to
+# A guest run is judged by what it executed (the share of its deadline slots that overran):
+# under LOADED it ran the loop it was asked for; up to OVERLOADED each overrun adds a period to
 # the feedback-to-command delay the rows after it carry, and the tracking bounds widen; beyond,
 # fewer than three slots in four ran on time, and tracking is not judged there (the host's
 # 500 Hz runs and the simulated-time tests judge the same code on every run). Beside a CPU hog
@@ -53,15 +52,6 @@ GUEST_OVERLOADED = 0.25
 def overran_share(summary: dict) -> float:
     """Share of the run's deadline slots (cycles run plus slots skipped) that overran."""
     return summary["overruns"] / max(summary["cycles"] + summary["skipped_slots"], 1)
-
-
-def guest_loaded(summary: dict, rate: float) -> bool:
-    """The run overran GUEST_LOADED of its slots, or its cycles started more than a quarter
-    period late in over 1 % of them (period jitter p99): either way its samples came later
-    than the sampled loop it was asked for. Beside a CPU hog at 25 Hz, one run overran 1 of
-    126 slots but its jitter p99 was 15.8 ms, and it tracked at 4.2e-3 rad."""
-    jitter_s = summary["period_jitter_us"]["p99"] * 1e-6
-    return overran_share(summary) >= GUEST_LOADED or jitter_s > 0.25 / rate
 
 
 NEED_VCAN = pytest.mark.skipif(not rig.have_vcan(), reason="no SocketCAN vcan0 here (the kernel "
@@ -133,13 +123,12 @@ def test_closed_loop_converges(bus: str, tmp_path: Path) -> None:
     # Judged on the rows of [4, 5] s clear of any stall (see tests/harness.settled_rms), when
     # a busy machine left enough of them; test_daemon_simtime.py judges the same code always.
     rms, share = settled_rms(read_csv(r["record"]), 1 / rate, since=4.0)
-    # In the guest (below 200 Hz) the bounds follow how late the run's samples came
-    # (guest_loaded above): with a CPU hog beside the guest at 50 Hz, 32 of 247 slots overran
-    # and the settled rows tracked at 4.9e-3 (1.5e-3 without the hog).
+    # In the guest (below 200 Hz) the bounds follow the share of the run's slots that overran
+    # (GUEST_LOADED above): with a CPU hog beside the guest, 32 of 247 slots overran and the
+    # settled rows tracked at 4.9e-3 (1.5e-3 without the hog).
     overran = overran_share(s)
     host = rate >= 200
-    loaded = not host and guest_loaded(s, rate)
-    bound = 2e-3 if host else 1e-2 if loaded else 4e-3
+    bound = 2e-3 if host else 4e-3 if overran < GUEST_LOADED else 1e-2
     if share >= 0.25 and (host or overran < GUEST_OVERLOADED):
         assert rms < bound, (rms, overran)  # see the module doc
     # In the guest the feedback-to-command latency (2-7 ms) acts like extra inertia and only
@@ -153,7 +142,7 @@ def test_closed_loop_converges(bus: str, tmp_path: Path) -> None:
     else:
         assert j_hat >= 1.4, (j_hat, overran)
         if overran < GUEST_OVERLOADED:
-            ceiling = sim_converge_j_hat(rate) + (1.1 if loaded else 0.7)
+            ceiling = sim_converge_j_hat(rate) + (0.7 if overran < GUEST_LOADED else 1.1)
             assert j_hat <= ceiling, (j_hat, ceiling, overran)
     # The drive heard every Sync of the cycles sarcd ran (and those before it was Running).
     assert r["emulator"]["frames"]["sync"] >= s["cycles"]

@@ -3,12 +3,10 @@ CiA 402 drive as two processes, captured by can-utils' candump; the CANopen traf
 standard COB-IDs, in the layouts of dbc/cia402.dbc.
 
 The guest runs Python 13-50x slower than the host (tests/test_link_twoproc.py), hence
-SARC_VCAN_RATE (25 Hz there), a 1 kHz plant, and heartbeat and SYNC watches with ten times the
-host's slack (tests/twoproc.py converge_profile). At 25 Hz the synchronous RPDO's one-cycle
-delay is 40 ms: the offline loop of bench/cia402_delay.py on this run's 5 s and 1 kHz plant
-gives 1.8e-2 rad RMS over [T/2, T] with it (1.2e-3 without, 1.3e-3 with it at 50 Hz), on a
-loop that never overruns; the guest's does (see the bound below). At 50 Hz, beside a CPU hog,
-the guest's loop took the whole 20 ms period and lost 25 samples in a row (FeedbackLost).
+SARC_VCAN_RATE (50 Hz there), a 1 kHz plant, and heartbeat and SYNC watches with ten times the
+host's slack (tests/twoproc.py converge_profile). At 50 Hz the synchronous RPDO's one-cycle
+delay is 20 ms: bench/cia402_delay.py gives 6.1e-4 rad RMS over [T/2, T] with it (3.3e-4
+without), on a loop that never overruns; the guest's does (see the bound below).
 """
 
 from __future__ import annotations

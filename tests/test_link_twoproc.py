@@ -6,13 +6,12 @@ benchmark (bench/link.py) measures what rate this machine holds. In the vcan gue
 emulation) Python runs 13-50x slower than on the host: the law step takes 0.5 ms instead of
 10 us, feedback-to-command latency is ~2 ms, and at 200 Hz or 100 Hz a fifth of the cycles
 overran, and starting any process (cansend, candump) stalls both for tens of milliseconds.
-tests/vcan/inside.sh therefore runs at SARC_VCAN_RATE=25: at 50 Hz a quiet guest overran
-none of 250 cycles, but beside a CPU hog on the host sarcd's loop took 10-24 ms of the guest's
-CPU per 20 ms cycle (tests/vcan/sarcd-guest.yaml); with 25 missed feedbacks (1 s) before
-FeedbackLost, and emulator-guest.yaml (plant at 1 kHz, which the guest can integrate in real
-time; a 400 ms command watchdog). sarc-sim with that set-up gives 1.2e-3 rad RMS over [4, 5] s
-at 25 Hz (1.4e-3 at 50 Hz); the guest's latency adds a delay the simulator does not have: the
-bound is 4e-3 below 200 Hz (measured in a quiet guest at 50 Hz: 1.5e-3), 2e-3 at the host's 500 Hz
+tests/vcan/inside.sh therefore runs at SARC_VCAN_RATE=50 (no overrun in 250 cycles) with
+tests/vcan/sarcd-guest.yaml (25 missed feedbacks, 0.5 s, before FeedbackLost) and
+emulator-guest.yaml (plant at 1 kHz, which the guest can integrate in real time; a 200 ms
+command watchdog). sarc-sim with that set-up gives 9e-4 rad RMS over the last second of 5 s;
+the guest's 2 ms latency, a tenth of the period, adds a delay the simulator does not have: the
+bound is 4e-3 below 200 Hz (measured in the guest: 1.5e-3), 2e-3 at the host's 500 Hz
 (sarc-sim: 2.4e-4). On the host, sarcd allows 125 missed feedbacks and the drive a 250 ms
 watchdog (tests/fixtures/*-netns.yaml), for the same reason as the in-process harness: this VM
 stalls processes for tens of ms, and longer with a CPU-bound process beside the suite.
@@ -101,19 +100,6 @@ def test_closed_loop_converges_over_the_profile(profile: str, tmp_path: Path) ->
     assert sent >= s["cycles"] // 2, node["frames"]
 
 
-def sim_converge_j_hat(rate: float) -> float:
-    """J^ at the end of sarc-sim's sampled run of the converge scenario (5 s of the paper's,
-    the guest's 1 kHz plant) at ``rate``: 2.10 at 50 Hz, 2.44 at 25 Hz."""
-    from dataclasses import replace
-
-    from sarcd.rehearsal import sim
-
-    scn = sim.load_scenario("paper")
-    scn = replace(scn, plant=replace(scn.plant, rate_hz=1000.0), control_rate_hz=rate,
-                  duration=5.0)
-    return float(sim.run(scn)["columns"]["J_hat"][-1])
-
-
 @pytest.mark.parametrize("bus", BUSES)
 def test_closed_loop_converges(bus: str, tmp_path: Path) -> None:
     r = scenario("converge", bus, tmp_path)
@@ -131,19 +117,18 @@ def test_closed_loop_converges(bus: str, tmp_path: Path) -> None:
     bound = 2e-3 if host else 4e-3 if overran < GUEST_LOADED else 1e-2
     if share >= 0.25 and (host or overran < GUEST_OVERLOADED):
         assert rms < bound, (rms, overran)  # see the module doc
-    # In the guest the feedback-to-command latency (2-7 ms) acts like extra inertia and only
-    # ever raised J^ above sarc-sim's at the same rate (true 2.0, initial 1.0): at 50 Hz the
-    # simulator ends at 2.10, quiet guest runs at 2.2-2.7, one beside a CPU hog with 7.6 % of
-    # its slots overrun at 2.90. The ceiling is the simulator's J^ at the run's rate plus that
-    # margin; the floor holds in every case (an estimate that never left 1.0 fails).
+    # In the guest (50 Hz) the 2 ms feedback-to-command latency, a tenth of the period, acts
+    # like extra inertia and only ever raised J^ (true 2.0, initial 1.0): 2.2-2.7 over quiet
+    # guest runs' last seconds, 2.90 with 7.6 % of the slots overrun beside a CPU hog, against
+    # sarc-sim's 2.10 at 50 Hz without the delay. The lower bound holds in every case: an
+    # estimate that never left its initial 1.0 fails.
     j_hat = s["final_estimates"]["J_hat"]
     if host:
         assert j_hat == pytest.approx(2.0, rel=0.2)
     else:
         assert j_hat >= 1.4, (j_hat, overran)
         if overran < GUEST_OVERLOADED:
-            ceiling = sim_converge_j_hat(rate) + (0.7 if overran < GUEST_LOADED else 1.1)
-            assert j_hat <= ceiling, (j_hat, ceiling, overran)
+            assert j_hat <= (2.8 if overran < GUEST_LOADED else 3.2), (j_hat, overran)
     # The drive heard every Sync of the cycles sarcd ran (and those before it was Running).
     assert r["emulator"]["frames"]["sync"] >= s["cycles"]
 
@@ -223,7 +208,7 @@ def test_axes_on_one_bus_each_track_like_their_own_simulation(bus: str, n: int,
         # a busy machine left enough of them (the simulated-timeline tests judge always).
         got, share = settled_rms(cols, 1 / rate, since=cols["t"][-1] / 2)
         ref = sim_rms_half(int(node), rate, bus, n)
-        # On the host 1.5x of the axis's own simulation. In the guest the 2-7 ms latency
+        # On the host 1.5x of the axis's own simulation. In the guest the 2 ms latency at 50 Hz
         # adds a delay the simulator lacks (module doc), and one emulator integrating two
         # 1 kHz plants under TCG lags real time: with a CPU hog on the host, 82 of 166 cycles
         # overran and axis 1 tracked at 4.7e-3 rad on its settled rows. There the test asks for

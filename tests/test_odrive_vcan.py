@@ -3,7 +3,7 @@ emulated ODrive as two processes on vcan0, both sampling modes, each run capture
 ``candump -L`` and decoded by cantools and by our codec with the shipped DBC.
 
 The guest runs Python 13-50x slower than the host (see tests/test_link_twoproc.py), so sarcd
-runs at SARC_VCAN_RATE (25 Hz there) on a 1 kHz plant, and the checks are behaviour: bring-up,
+runs at SARC_VCAN_RATE (50 Hz there) on a 1 kHz plant, and the checks are behaviour: bring-up,
 no fault, samples arriving, the motor tracking, every captured frame decoding. The guest stalls
 a process for more than the default 0.5 s heartbeat timeout (631 ms seen once), hence ten times
 that there (tests/twoproc.py converge_profile).

@@ -59,7 +59,7 @@ def watchdog_on_sigkill(bus: rig.Bus, out: Path, rate: float, emu: list[str]) ->
         wait_for(lambda: running(d), rig.START_TIMEOUT_S, "sarcd Running")
         time.sleep(0.5)
         d.stop(signal.SIGKILL)
-        time.sleep(2.0)  # five times the longest watchdog used (400 ms in the guest)
+        time.sleep(1.0)  # five times the longest watchdog used (200 ms in the guest)
         drive.stop()
     return {"sarcd_rc": d.popen.returncode,
             "emulator": json.loads((out / "emulator.json").read_text())}

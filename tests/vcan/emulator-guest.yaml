@@ -2,4 +2,4 @@
 plant:
   rate_hz: 1000.0           # Hz: the guest cannot integrate 20 kHz in real time
 drive:
-  watchdog_ms: 400.0        # ms: ten 25 Hz periods, above the guest's stalls
+  watchdog_ms: 200.0        # ms: ten 50 Hz periods, above the guest's stalls

@@ -13,7 +13,7 @@ fi
 ip -d link show vcan0 > "$R/vcan0.txt"
 # The emulated guest is 13-50x slower than the host on Python code: rates and bounds are
 # explained in tests/test_link_twoproc.py.
-export SARC_VCAN_RATE=25 SARC_VCAN_SARCD_CONFIG=tests/vcan/sarcd-guest.yaml \
+export SARC_VCAN_RATE=50 SARC_VCAN_SARCD_CONFIG=tests/vcan/sarcd-guest.yaml \
     SARC_VCAN_EMULATOR_CONFIG=tests/vcan/emulator-guest.yaml SARC_VCAN_FIXTURES="$R/fixtures" \
     PYTHONDONTWRITEBYTECODE=1
 .venv/bin/python -m pytest -m vcan -p no:cacheprovider -q -rs --junitxml="$R/junit.xml" \

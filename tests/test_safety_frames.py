@@ -257,4 +257,12 @@ def test_answers_a_cycle_late_are_stale_and_never_used() -> None:
     rc, s, frames, node = run(FaultConfig(delay_ms=6.0),
                               cfg=daemon_config(RATE, max_missed_feedback=n))
     assert_safe_fault(rc, s, frames, node, "FeedbackLost")
-    assert s["missed_feedback"] == n and s["bad_frames"]["stale_counter"] >= n - 1
+    # None of the late answers was used: every cycle missed. Each was rejected as stale and
+    # nothing else, and each was one the drive delayed. The exact count (n - 1: the fault
+    # cycle's answer is still in flight) is judged on simulated time (test_sim_safety.py,
+    # test_faults.py); here the threads stall, and an answer delayed past the fault cycle is
+    # never read (6 of 8 were, once, with nothing else running).
+    assert s["missed_feedback"] == n
+    stale = s["bad_frames"]["stale_counter"]
+    assert set(s["bad_frames"]) == {"stale_counter"} and stale >= 1, s["bad_frames"]
+    assert stale <= node.inject.injected["delayed"], (stale, node.inject.injected)

@@ -24,8 +24,8 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE.parent))
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
 
 from bench.cia402_delay import run as sim_run  # noqa: E402
 from drive_emulator.cia402 import Cia402Config, Cia402Drive, serve  # noqa: E402
@@ -38,8 +38,6 @@ from sarcd.host.rt import freeze_heap  # noqa: E402
 from sarcd.link.base import LinkError  # noqa: E402
 from sarcd.link.cia402 import Cia402Link, Cia402LinkConfig  # noqa: E402
 from sarcd.rehearsal import rig, sim  # noqa: E402
-
-ROOT = Path(__file__).resolve().parent.parent
 
 
 def scenario(rate: float, duration: float, plant_rate: float) -> sim.Scenario:

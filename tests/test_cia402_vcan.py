@@ -21,7 +21,7 @@ from sarcd.inspect.candump import parse_line
 from sarcd.rehearsal import rig
 from sarcd.results.record import read_csv
 from tests.harness import settled_rms
-from tests.test_link_twoproc import GUEST_OVERLOADED, VCAN_RATE, overran_share, scenario
+from tests.test_link_twoproc import VCAN_RATE, overran_share, scenario, tracking_judged
 
 ROOT = Path(__file__).resolve().parent.parent
 DBC = cantools.database.load_file(str(ROOT / "dbc" / "cia402.dbc"))
@@ -40,7 +40,7 @@ def test_sarcd_over_cia402_on_vcan0_shows_sync_and_pdos_on_their_cob_ids(tmp_pat
     # overran and 53 samples came late: 2.1e-2 rad on the settled rows (one CI run). As for
     # the ODrive profile, a run that overran GUEST_OVERLOADED of its slots is not judged.
     rms, share = settled_rms(read_csv(r["record"]), 1 / VCAN_RATE, since=4.0)
-    if share >= 0.25 and overran_share(s) < GUEST_OVERLOADED:
+    if tracking_judged(share, s):
         assert rms < 0.05, (rms, overran_share(s))
     frames = [parse_line(line) for line in Path(r["candump_log"]).read_text().splitlines()
               if line.strip()]

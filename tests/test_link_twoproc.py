@@ -53,6 +53,12 @@ def overran_share(summary: dict) -> float:
     return summary["overruns"] / max(summary["cycles"] + summary["skipped_slots"], 1)
 
 
+def tracking_judged(share: float, summary: dict, host: bool = False) -> bool:
+    """Whether a run's tracking is judged: enough settled rows (``share`` from settled_rms)
+    and, in the guest, fewer than GUEST_OVERLOADED of its slots overrun."""
+    return share >= 0.25 and (host or overran_share(summary) < GUEST_OVERLOADED)
+
+
 NEED_VCAN = pytest.mark.skipif(not rig.have_vcan(), reason="no SocketCAN vcan0 here (the kernel "
                                "has no CAN); runs in the vcan guest, see tests/vcan/")
 
@@ -115,7 +121,7 @@ def test_closed_loop_converges(bus: str, tmp_path: Path) -> None:
     overran = overran_share(s)
     host = rate >= 200
     bound = 2e-3 if host else 4e-3 if overran < GUEST_LOADED else 1e-2
-    if share >= 0.25 and (host or overran < GUEST_OVERLOADED):
+    if tracking_judged(share, s, host):
         assert rms < bound, (rms, overran)  # see the module doc
     # In the guest (50 Hz) the 2 ms feedback-to-command latency, a tenth of the period, acts
     # like extra inertia and only ever raised J^ (true 2.0, initial 1.0): 2.2-2.7 over quiet

@@ -24,7 +24,7 @@ from sarcd.inspect.candump import parse_line
 from sarcd.rehearsal import rig
 from sarcd.results.record import read_csv
 from tests.harness import settled_rms
-from tests.test_link_twoproc import GUEST_OVERLOADED, VCAN_RATE, overran_share, scenario
+from tests.test_link_twoproc import VCAN_RATE, overran_share, scenario, tracking_judged
 
 
 @pytest.mark.vcan
@@ -43,7 +43,7 @@ def test_sarcd_over_odrive_on_vcan_and_its_candump_capture_decodes(sampling: str
     # tracked at 1.3e-2 in one run, and at 5.8e-2 in another that overran 35 % of its slots.
     assert s["missed_feedback"] < 0.75 * s["cycles"], s
     rms, share = settled_rms(read_csv(r["record"]), 1 / VCAN_RATE, since=4.0)
-    if share >= 0.25 and overran_share(s) < GUEST_OVERLOADED:
+    if tracking_judged(share, s):
         assert rms < 0.05, (rms, overran_share(s))
     proto = odrive_protocol()
     names: Counter[str] = Counter()

@@ -101,11 +101,20 @@ def test_reload_applies_gains_and_keeps_adaptation() -> None:
     new = replace(cfg, sarc=replace(cfg.sarc, K_D=3.0))
     with drive(ch), daemon(ch, cfg) as d:
         d.reload = lambda: new
-        seen = {}
+        seen: dict[str, dict[str, float]] = {}
+        apply = d.apply_reload
+
+        def apply_and_look() -> None:
+            # Read at the cycle boundary itself: on a loaded machine J^ keeps moving between any
+            # later look and this one, and a reset shows here as J^ back at its initial 1.0.
+            seen["before"] = dict(d.ctrl.estimates(d.law_state))
+            apply()
+            seen["after"] = dict(d.ctrl.estimates(d.law_state))
+
+        d.apply_reload = apply_and_look
 
         def hup_later() -> None:
             threading.Event().wait(1.0)
-            seen["before"] = d.ctrl.estimates(d.law_state)
             d.reload_requested = True
 
         threading.Thread(target=hup_later, daemon=True).start()
@@ -114,9 +123,11 @@ def test_reload_applies_gains_and_keeps_adaptation() -> None:
     assert rc == 0 and s["reloads"] == {"applied": 1} and s["faults"] == {}
     assert d.ctrl.p.K_D == 3.0
     # The adaptation went on from where it was: J^ had left its initial 1.0 before the reload
-    # and is not reset to it after.
-    before = seen["before"]["J_hat"]
-    assert before > 1.3 and s["final_estimates"]["J_hat"] > before - 0.2
+    # and every estimate is the same number after it (the simulated-time test,
+    # test_sim_safety.py, follows the estimates past the reload frame by frame).
+    assert seen["before"]["J_hat"] > 1.3
+    assert seen["after"] == seen["before"]
+    assert s["final_estimates"]["J_hat"] > 1.3
     assert s["rms_error_last_1s"] < 2e-3  # over [3, 4] s; [1, 2] s is still converging
 
 

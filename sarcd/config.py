@@ -116,7 +116,7 @@ class LoopConfig:
     rate_hz: float = option(1000.0, unit="Hz", ge=10.0, le=5000.0, doc="control rate")
     feedback_window: float = option(
         0.7, gt=0.0, lt=1.0,
-        doc="fraction of the period to wait for the DriveFeedback answering this cycle's Sync")
+        doc="fraction of the period to wait, from this cycle's Sync, for the feedback answering it")
     max_missed_feedback: int = option(
         5, ge=1, le=1000, doc="consecutive missed feedbacks that trip the FeedbackLost fault")
     startup_timeout_s: float = option(5.0, unit="s", gt=0.0,

@@ -191,6 +191,23 @@ def test_the_command_acts_one_sync_later(make_rig) -> None:
     assert wait_until(lambda: d.target == 2000)
 
 
+def test_answers_already_queued_past_the_deadline_are_taken(make_rig) -> None:
+    """A master preempted past its window still reads the TPDOs that answered this cycle's
+    SYNC: they are fresh, and dropping them would count a miss the drive did not cause."""
+    rig = make_rig()
+    rig.link.arm(ARM_S)
+    d = rig.drives[0]
+    rig.cycles(3)
+    for k in range(5):
+        syncs = d.counts["sync"]
+        rig.link.start_cycle(k)
+        assert wait_until(lambda n=syncs: d.counts["sync"] > n)
+        time.sleep(0.02)  # the drive sends both TPDOs in the same call that counted the SYNC
+        got = rig.link.collect(time.monotonic() - 1.0)
+        assert 1 in got and got[1].enabled and got[1].fault is None, k
+    assert rig.link.bad_frames["late"] == 0
+
+
 def abort_on(index: int, code: int) -> Callable[..., None]:
     def refuse(**write) -> None:
         if write["index"] == index:

@@ -236,6 +236,25 @@ def test_an_injected_axis_error_trips_the_fault_with_its_bits_named(sampling):
     assert iq == 0.0
 
 
+@pytest.mark.parametrize("sampling", MODES)
+def test_estimates_already_queued_past_the_deadline_are_taken(sampling):
+    """A host preempted past its window still reads the estimates that arrived in it (asked
+    for by this cycle's RTR, or streamed since the cycle began): dropping them would count a
+    miss the drive did not cause."""
+    with _armed(new_channel(), sampling) as (link, axis):
+        pd_loop(link, 20, {0: 0.0})
+        for k in range(5):
+            asked = axis.counts["rtr_Get_Encoder_Estimates"]
+            link.start_cycle(k)
+            deadline = time.monotonic() + 2.0
+            while sampling == "rtr" and axis.counts["rtr_Get_Encoder_Estimates"] == asked:
+                assert time.monotonic() < deadline, "the drive never heard the request"
+                time.sleep(0.002)
+            time.sleep(0.02)  # streamed: an estimate every 2 ms; RTR: answered as counted
+            got = link.collect(time.monotonic() - 1.0)
+            assert 0 in got and got[0].enabled and got[0].fault is None, k
+
+
 def test_watchdog_expiry_when_commands_stop_disarms_with_its_bit():
     with _armed(new_channel(), "streamed", enable_watchdog=True, watchdog_timeout=0.2) as (
             link, axis):

@@ -217,6 +217,29 @@ def test_a_stall_skips_exactly_its_slots_and_never_bursts() -> None:
     assert s["cycles"] + s["skipped_slots"] == 2.0 * RATE + 1
 
 
+def test_a_cycle_woken_late_still_gives_the_drive_its_window() -> None:
+    """The feedback window counts from the cycle's own Sync: woken 0.8 of a period late (past
+    the 0.7 a window from the due time would allow), the cycle still waits for the drive's
+    answer to its Sync and commands from it, instead of holding and counting a miss."""
+    stalled: list[float] = []
+
+    def stall(t: float) -> float:
+        if t >= 1.0 and not stalled:
+            stalled.append(t)
+            return 0.8 * T
+        return 0.0
+
+    r = run(sim_config(RATE), stall=stall, duration=2.0)
+    s = r.summary
+    assert stalled and r.rc == 0 and s["faults"] == {}
+    assert s["wake_lateness_us"]["max"] == pytest.approx(0.8 * T * 1e6, abs=1.0)
+    assert s["missed_feedback"] == 0
+    late_sync = next(f for f in r.frames if f.name == "Sync" and f.t > stalled[0])
+    after = [f for f in r.frames if f.t >= late_sync.t][:3]
+    assert [f.name for f in after] == ["Sync", "DriveFeedback", "CurrentCommand"]
+    assert after[2].values["Counter"] == late_sync.values["Counter"]
+
+
 def test_a_non_finite_estimate_trips_non_finite(monkeypatch: pytest.MonkeyPatch) -> None:
     from tests.test_safety_frames import NanEstimateAfter
 
@@ -371,9 +394,11 @@ GOLDEN_LOG = [
     ("WARNING", "ignored frame 0x121: wrong_length: DriveFeedback has 1 bytes, DBC says 8"),
     ("WARNING", "node 1: no feedback for cycle 35, holding 0.541 A (12 more since last report)"),
     ("WARNING", "overrun: 1 cycles so far, 7 slots skipped"),
-    ("WARNING", "node 1: implausible feedback in cycle 129 (position 38.1779 rad, velocity "
-                "-0.991 rad/s), holding -20.181 A (6 more since last report)"),
-    ("WARNING", "node 1: no feedback for cycle 31, holding 19.987 A (9 more since last report)"),
+    ("WARNING", "node 1: implausible feedback in cycle 129 (position 38.1783 rad, velocity "
+                "-0.997 rad/s), holding -20.331 A (6 more since last report)"),
+    # The cycle the 30 ms stall woke late still had its window for the answer (one miss fewer
+    # than when the window counted from the due time).
+    ("WARNING", "node 1: no feedback for cycle 31, holding 19.965 A (8 more since last report)"),
     ("ERROR", "fault FeedbackLost: 5 cycles without feedback; commanding zero current and "
               "disabling every drive"),
     ("INFO", "state Fault (FeedbackLost)"),

@@ -180,9 +180,12 @@ class Daemon:
     def cycle(self, now: float) -> None:
         k = self.sched.k
         self.link.start_cycle(k)
+        # The window is the drives' time to answer, counted from this cycle's request (Sync,
+        # SYNC, RTR), not from the slot's due time: a cycle that woke late still gives them all
+        # of it instead of reading "missed" from drives that had no time to answer.
+        window_end = self.clock() + self.cfg.loop.feedback_window * self.period
         try:
-            samples = self.link.collect(self.sched.due() + self.cfg.loop.feedback_window *
-                                        self.period)
+            samples = self.link.collect(window_end)
         except LinkError as exc:
             self.trip(exc.kind, exc.detail, exc.node)
             return

@@ -326,10 +326,10 @@ class Cia402Link(Link):
     def collect(self, deadline: float) -> dict[int, Sample]:
         missing = set(self.nodes)
         while missing:
-            left = deadline - self.clock()
-            if left <= 0.0:
-                break
-            msg = self._recv(left)
+            # Past the deadline, still take what has already arrived (as the native link does):
+            # if it was this process that was preempted, the answers to this SYNC are waiting in
+            # the socket and are fresh.
+            msg = self._recv(max(0.0, deadline - self.clock()))
             if msg is None:
                 break
             nid = self._handle(msg, fresh=True)

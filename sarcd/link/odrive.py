@@ -164,14 +164,18 @@ class ODriveLink(Link):
 
     def collect(self, deadline: float) -> dict[int, Sample]:
         out: dict[int, Sample] = {}
+        drained = False
         while True:
             for n in self.nodes:
                 if n not in out and (sample := self._fresh(n)) is not None:
                     out[n] = sample
-            now = self.clock()
-            if len(out) == len(self.nodes) or now >= deadline:
+            if len(out) == len(self.nodes) or drained:
                 break
-            self._receive(deadline - now)
+            # Past the deadline, one last look at what is queued already: if it was this
+            # process that was preempted, the drive's answers are waiting in the socket.
+            left = deadline - self.clock()
+            drained = left <= 0.0
+            self._receive(max(0.0, left))
         self._check_heartbeats(self.clock())
         for n, sample in out.items():
             self.state[n].used = sample.t_rx

@@ -38,7 +38,7 @@ def test_sarcd_over_cia402_on_vcan0_shows_sync_and_pdos_on_their_cob_ids(tmp_pat
     # judged on the host (tests/test_link_twoproc.py, 2e-3 at 500 Hz); here each overrun adds
     # a period to the RPDO's 20 ms delay, and with a CPU hog beside the guest 52 of 199 cycles
     # overran and 53 samples came late: 2.1e-2 rad on the settled rows (one CI run). As for
-    # the ODrive profile, a run that overran GUEST_OVERLOADED of its slots is not judged.
+    # the ODrive profile, a run that overran OVERLOADED of its slots is not judged.
     rms, share = settled_rms(read_csv(r["record"]), 1 / VCAN_RATE, since=4.0)
     if tracking_judged(share, s):
         assert rms < 0.05, (rms, overran_share(s))

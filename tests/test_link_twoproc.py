@@ -37,15 +37,16 @@ VCAN_RATE = float(os.environ.get("SARC_VCAN_RATE", "500"))
 VCAN_CONFIGS = [arg for env, flag in (("SARC_VCAN_SARCD_CONFIG", "--sarcd-config"),
                                        ("SARC_VCAN_EMULATOR_CONFIG", "--emulator-config"))
                 for arg in ((flag, os.environ[env]) if os.environ.get(env) else ())]
-# A guest run is judged by what it executed (the share of its deadline slots that overran):
-# under LOADED it ran the loop it was asked for; up to OVERLOADED each overrun adds a period to
-# the feedback-to-command delay the rows after it carry, and the tracking bounds widen; beyond,
-# fewer than three slots in four ran on time, and tracking is not judged there (the host's
-# 500 Hz runs and the simulated-time tests judge the same code on every run). Beside a CPU hog
-# the guest's converge run overran 7.6 % of its slots (J^ 2.90), the ODrive RTR run 35 % (RMS
-# 5.8e-2 rad with 49 of 150 samples missing).
-GUEST_LOADED = 0.05
-GUEST_OVERLOADED = 0.25
+# A run whose tracking is held to a simulator's figure is judged by what it executed (the
+# share of its deadline slots that overran): under LOADED it ran the loop it was asked for; up
+# to OVERLOADED each overrun adds a period to the feedback-to-command delay the rows after it
+# carry, and the tracking bounds widen; beyond, fewer than three slots in four ran on time, and
+# tracking is not judged there (the simulated-time tests judge the same code on every run).
+# Beside a CPU hog the guest's converge run overran 7.6 % of its slots (J^ 2.90), the ODrive
+# RTR run 35 % (RMS 5.8e-2 rad with 49 of 150 samples missing); on the host two axes at 500 Hz
+# overran 11-19 % (axis 1 at 1.4-2.15x its simulation, against 1.04-1.28x at 0.9-2.1 %).
+LOADED = 0.05
+OVERLOADED = 0.25
 
 
 def overran_share(summary: dict) -> float:
@@ -55,8 +56,9 @@ def overran_share(summary: dict) -> float:
 
 def tracking_judged(share: float, summary: dict, host: bool = False) -> bool:
     """Whether a run's tracking is judged: enough settled rows (``share`` from settled_rms)
-    and, in the guest, fewer than GUEST_OVERLOADED of its slots overrun."""
-    return share >= 0.25 and (host or overran_share(summary) < GUEST_OVERLOADED)
+    and, unless ``host`` (whose bound leaves room for any load seen), fewer than OVERLOADED of
+    its slots overrun."""
+    return share >= 0.25 and (host or overran_share(summary) < OVERLOADED)
 
 
 NEED_VCAN = pytest.mark.skipif(not rig.have_vcan(), reason="no SocketCAN vcan0 here (the kernel "
@@ -116,11 +118,11 @@ def test_closed_loop_converges(bus: str, tmp_path: Path) -> None:
     # a busy machine left enough of them; test_daemon_simtime.py judges the same code always.
     rms, share = settled_rms(read_csv(r["record"]), 1 / rate, since=4.0)
     # In the guest (below 200 Hz) the bounds follow the share of the run's slots that overran
-    # (GUEST_LOADED above): with a CPU hog beside the guest, 32 of 247 slots overran and the
+    # (LOADED above): with a CPU hog beside the guest, 32 of 247 slots overran and the
     # settled rows tracked at 4.9e-3 (1.5e-3 without the hog).
     overran = overran_share(s)
     host = rate >= 200
-    bound = 2e-3 if host else 4e-3 if overran < GUEST_LOADED else 1e-2
+    bound = 2e-3 if host else 4e-3 if overran < LOADED else 1e-2
     if tracking_judged(share, s, host):
         assert rms < bound, (rms, overran)  # see the module doc
     # In the guest (50 Hz) the 2 ms feedback-to-command latency, a tenth of the period, acts
@@ -133,8 +135,8 @@ def test_closed_loop_converges(bus: str, tmp_path: Path) -> None:
         assert j_hat == pytest.approx(2.0, rel=0.2)
     else:
         assert j_hat >= 1.4, (j_hat, overran)
-        if overran < GUEST_OVERLOADED:
-            assert j_hat <= (2.8 if overran < GUEST_LOADED else 3.2), (j_hat, overran)
+        if overran < OVERLOADED:
+            assert j_hat <= (2.8 if overran < LOADED else 3.2), (j_hat, overran)
     # The drive heard every Sync of the cycles sarcd ran (and those before it was Running).
     assert r["emulator"]["frames"]["sync"] >= s["cycles"]
 
@@ -205,6 +207,7 @@ def test_axes_on_one_bus_each_track_like_their_own_simulation(bus: str, n: int,
     s = r["summary"]
     assert r["sarcd_rc"] == 0 and s["faults"] == {}, s
     nodes = [str(k) for k in range(1, n + 1)]
+    overran = overran_share(s)
     # One Sync per cycle served every drive: each answered every one it saw.
     syncs = {r["emulator"]["nodes"][k]["frames"]["sync"] for k in nodes}
     assert len(syncs) == 1 and syncs.pop() >= s["cycles"]
@@ -214,14 +217,17 @@ def test_axes_on_one_bus_each_track_like_their_own_simulation(bus: str, n: int,
         # a busy machine left enough of them (the simulated-timeline tests judge always).
         got, share = settled_rms(cols, 1 / rate, since=cols["t"][-1] / 2)
         ref = sim_rms_half(int(node), rate, bus, n)
-        # On the host 1.5x of the axis's own simulation. In the guest the 2 ms latency at 50 Hz
-        # adds a delay the simulator lacks (module doc), and one emulator integrating two
-        # 1 kHz plants under TCG lags real time: with a CPU hog on the host, 82 of 166 cycles
-        # overran and axis 1 tracked at 4.7e-3 rad on its settled rows. There the test asks for
-        # convergence, not its figure: under 1e-2, where PD is at 0.13 and an axis on another
-        # axis's reference or motor is 0.1 rad off.
-        if share >= 0.25:
-            assert got <= (1.5 * ref if bus == "netns-udp" else 1e-2), (node, got, ref, share)
+        # On the host 1.5x of the axis's own simulation, 3x on a loaded run (LOADED above; an
+        # offline replay of such a run's own skipped slots tracks at 1.0-1.1x: what costs is
+        # the late wake-ups, p99 2.5 ms of a 2 ms period, which the simulator does not have).
+        # In the guest the 2 ms latency at 50 Hz adds a delay the simulator lacks (module doc),
+        # and one emulator integrating two 1 kHz plants under TCG lags real time: with a CPU
+        # hog on the host, 82 of 166 cycles overran and axis 1 tracked at 4.7e-3 rad on its
+        # settled rows. There the test asks for convergence, not its figure: under 1e-2, where
+        # PD is at 0.13 and an axis on another axis's reference or motor is 0.1 rad off.
+        bound = (1.5 if overran < LOADED else 3.0) * ref if bus == "netns-udp" else 1e-2
+        if tracking_judged(share, s):
+            assert got <= bound, (node, got, ref, share, overran)
 
 
 @pytest.mark.vcan

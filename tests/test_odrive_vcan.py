@@ -39,7 +39,7 @@ def test_sarcd_over_odrive_on_vcan_and_its_candump_capture_decodes(sampling: str
     # The guest misses many cycles (a bench run, streamed: 98 of 168); the check is that
     # estimates flow and the loop closes through the profile, far better than PD (0.13 rad).
     # Tracking is judged on the host, and here only on a run that kept most of its slots
-    # (tests/test_link_twoproc.py GUEST_OVERLOADED): with a CPU hog beside the guest, RTR
+    # (tests/test_link_twoproc.py OVERLOADED): with a CPU hog beside the guest, RTR
     # tracked at 1.3e-2 in one run, and at 5.8e-2 in another that overran 35 % of its slots.
     assert s["missed_feedback"] < 0.75 * s["cycles"], s
     rms, share = settled_rms(read_csv(r["record"]), 1 / VCAN_RATE, since=4.0)

@@ -27,8 +27,9 @@ from pathlib import Path
 
 UDP_GROUP = "239.74.163.2"  # python-can's UdpMulticastBus.DEFAULT_GROUP_IPv4
 INSIDE_ENV = "SARC_RIG_NETNS"
-# Python start-up (imports, DBC) takes ~0.3 s here but tens of seconds in the emulated guest.
-START_TIMEOUT_S = 90.0
+# Python start-up (imports, DBC) takes ~0.3 s here but tens of seconds in the emulated guest,
+# and there past 90 s for the first process of a run with a CPU-bound process on the host.
+START_TIMEOUT_S = 240.0
 
 
 class RigError(RuntimeError):

@@ -60,3 +60,29 @@ def settled_rms(cols: dict[str, np.ndarray], period: float, since: float,
     if not keep.any():
         return float("nan"), 0.0
     return float(np.sqrt(np.mean(e[keep] ** 2))), float(keep.sum()) / max(window, 1)
+
+
+# A run whose tracking is held to a simulator's figure is judged by what it executed (the
+# share of its deadline slots that overran): under LOADED it ran the loop it was asked for; up
+# to OVERLOADED each overrun adds a period to the feedback-to-command delay the rows after it
+# carry, and the tracking bounds widen; beyond, fewer than three slots in four ran on time, and
+# tracking is not judged there (the simulated-time tests judge the same code on every run).
+# Two processes on the host or in the vcan guest, or threads of one (tests/test_axes.py).
+# Beside a CPU hog the guest's converge run overran 7.6 % of its slots (J^ 2.90), the ODrive
+# RTR run 35 % (RMS 5.8e-2 rad with 49 of 150 samples missing); on the host two axes at 500 Hz
+# overran 11-19 % (axis 1 at 1.4-2.15x its simulation, against 1.04-1.28x at 0.9-2.1 %), and
+# as threads of one process axis 1 tracked at 2.05x (bound 2x) on 78 % of its window settled.
+LOADED = 0.05
+OVERLOADED = 0.25
+
+
+def overran_share(summary: dict) -> float:
+    """Share of the run's deadline slots (cycles run plus slots skipped) that overran."""
+    return summary["overruns"] / max(summary["cycles"] + summary["skipped_slots"], 1)
+
+
+def tracking_judged(share: float, summary: dict, host: bool = False) -> bool:
+    """Whether a run's tracking is judged: enough settled rows (``share`` from settled_rms)
+    and, unless ``host`` (whose bound leaves room for any load seen), fewer than OVERLOADED of
+    its slots overrun."""
+    return share >= 0.25 and (host or overran_share(summary) < OVERLOADED)

@@ -22,7 +22,17 @@ from sarcd.plant.plant import PlantParams
 from sarcd.rehearsal import sim
 from sarcd.results.metrics import summary as record_summary
 from sarcd.schema import ConfigError
-from tests.harness import Spy, daemon, daemon_config, drives, new_channel, settled_rms
+from tests.harness import (
+    LOADED,
+    Spy,
+    daemon,
+    daemon_config,
+    drives,
+    new_channel,
+    overran_share,
+    settled_rms,
+    tracking_judged,
+)
 
 RATE = 250.0  # two drives and the daemon share one GIL here; see tests/test_faults.py
 DURATION = 4.0
@@ -167,10 +177,12 @@ def test_two_axes_each_track_like_their_own_simulator_run() -> None:
     # Three threads under one GIL on a shared 2-core VM stall now and then: judged on the rows
     # of [T/2, T] clear of any stall (tests/harness.settled_rms) when enough are left. An axis
     # driven with another's reference or motor is off by 0.1 rad and more.
+    # A run that overran LOADED of its slots or more is held to 4x (tests/harness.py).
+    overran = overran_share(s)
     for node, ref in ((1, ref1), (2, ref2)):
         rms, share = settled_rms(d.axis(node).recorder.columns(), 1 / RATE, since=DURATION / 2)
-        if share >= 0.25:
-            assert rms <= 2 * ref, (node, rms, ref, share)
+        if tracking_judged(share, s):
+            assert rms <= (2 if overran < LOADED else 4) * ref, (node, rms, ref, share, overran)
     # Each axis adapted to its own motor: J^ near its plant's J.
     assert a1["final_estimates"]["J_hat"] == pytest.approx(2.0, rel=0.2)
     assert a2["final_estimates"]["J_hat"] == pytest.approx(1.2, rel=0.25)

@@ -20,8 +20,8 @@ import pytest
 from sarcd.inspect.candump import parse_line
 from sarcd.rehearsal import rig
 from sarcd.results.record import read_csv
-from tests.harness import settled_rms
-from tests.test_link_twoproc import VCAN_RATE, overran_share, scenario, tracking_judged
+from tests.harness import overran_share, settled_rms, tracking_judged
+from tests.test_link_twoproc import VCAN_RATE, scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 DBC = cantools.database.load_file(str(ROOT / "dbc" / "cia402.dbc"))

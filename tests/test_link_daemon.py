@@ -28,7 +28,16 @@ from sarcd.link.odrive import IDLE, ODriveLinkConfig
 from sarcd.link.profiles import LinkSpec
 from sarcd.rehearsal import sim
 from sarcd.results.metrics import summary as record_summary
-from tests.harness import PROTO, STALL_S, daemon_config, new_channel, settled_rms
+from tests.harness import (
+    LOADED,
+    PROTO,
+    STALL_S,
+    daemon_config,
+    new_channel,
+    overran_share,
+    settled_rms,
+    tracking_judged,
+)
 
 RATE, DURATION = 500.0, 4.0
 NODE = {"cia402": 2, "odrive": 3}
@@ -127,8 +136,9 @@ def test_the_daemon_brings_the_drive_up_and_tracks_like_the_simulation(profile: 
     # to a period old); a drive sending no feedback or the wrong
     # units is off by orders of magnitude. A run stalled so often that under a quarter of the
     # window is clear cannot judge the law: the simulated-timeline tests do.
-    if share >= 0.25:
-        assert rms <= 3.0 * ref, (rms, ref, share)
+    # Twice the bound on a loaded run (tests/harness.py LOADED).
+    if tracking_judged(share, s):
+        assert rms <= (3.0 if overran_share(s) < LOADED else 6.0) * ref, (rms, ref, share)
     assert s["final_estimates"]["J_hat"] == pytest.approx(2.0, rel=0.3), s["final_estimates"]
 
 

@@ -23,8 +23,8 @@ from sarcd.frames.odrive import DBC_PATH, odrive_protocol
 from sarcd.inspect.candump import parse_line
 from sarcd.rehearsal import rig
 from sarcd.results.record import read_csv
-from tests.harness import settled_rms
-from tests.test_link_twoproc import VCAN_RATE, overran_share, scenario, tracking_judged
+from tests.harness import overran_share, settled_rms, tracking_judged
+from tests.test_link_twoproc import VCAN_RATE, scenario
 
 
 @pytest.mark.vcan

@@ -19,7 +19,7 @@ from bench.inprocess import (
 from sarcd.frames.native import Protocol
 
 __all__ = ["PROTO", "STALL_S", "TOLERANT_DRIVE", "Spy", "daemon", "daemon_config", "drive",
-           "drives", "new_channel", "settled_rms"]
+           "drives", "loaded_bound", "new_channel", "settled_rms"]
 
 PROTO = Protocol()
 
@@ -79,6 +79,12 @@ OVERLOADED = 0.25
 def overran_share(summary: dict) -> float:
     """Share of the run's deadline slots (cycles run plus slots skipped) that overran."""
     return summary["overruns"] / max(summary["cycles"] + summary["skipped_slots"], 1)
+
+
+def loaded_bound(bound: float, summary: dict) -> float:
+    """A tracking bound as a run is held to it: ``bound`` under LOADED of its slots
+    overrun, twice it above (each overrun delays the rows after it by a period)."""
+    return bound if overran_share(summary) < LOADED else 2 * bound
 
 
 def tracking_judged(share: float, summary: dict, host: bool = False) -> bool:

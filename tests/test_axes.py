@@ -23,11 +23,11 @@ from sarcd.rehearsal import sim
 from sarcd.results.metrics import summary as record_summary
 from sarcd.schema import ConfigError
 from tests.harness import (
-    LOADED,
     Spy,
     daemon,
     daemon_config,
     drives,
+    loaded_bound,
     new_channel,
     overran_share,
     settled_rms,
@@ -178,11 +178,10 @@ def test_two_axes_each_track_like_their_own_simulator_run() -> None:
     # of [T/2, T] clear of any stall (tests/harness.settled_rms) when enough are left. An axis
     # driven with another's reference or motor is off by 0.1 rad and more.
     # A run that overran LOADED of its slots or more is held to 4x (tests/harness.py).
-    overran = overran_share(s)
     for node, ref in ((1, ref1), (2, ref2)):
         rms, share = settled_rms(d.axis(node).recorder.columns(), 1 / RATE, since=DURATION / 2)
         if tracking_judged(share, s):
-            assert rms <= (2 if overran < LOADED else 4) * ref, (node, rms, ref, share, overran)
+            assert rms <= loaded_bound(2 * ref, s), (node, rms, ref, share, overran_share(s))
     # Each axis adapted to its own motor: J^ near its plant's J.
     assert a1["final_estimates"]["J_hat"] == pytest.approx(2.0, rel=0.2)
     assert a2["final_estimates"]["J_hat"] == pytest.approx(1.2, rel=0.25)

@@ -29,10 +29,10 @@ from sarcd.link.profiles import LinkSpec
 from sarcd.rehearsal import sim
 from sarcd.results.metrics import summary as record_summary
 from tests.harness import (
-    LOADED,
     PROTO,
     STALL_S,
     daemon_config,
+    loaded_bound,
     new_channel,
     overran_share,
     settled_rms,
@@ -138,7 +138,7 @@ def test_the_daemon_brings_the_drive_up_and_tracks_like_the_simulation(profile: 
     # window is clear cannot judge the law: the simulated-timeline tests do.
     # Twice the bound on a loaded run (tests/harness.py LOADED).
     if tracking_judged(share, s):
-        assert rms <= (3.0 if overran_share(s) < LOADED else 6.0) * ref, (rms, ref, share)
+        assert rms <= loaded_bound(3.0 * ref, s), (rms, ref, share, overran_share(s))
     assert s["final_estimates"]["J_hat"] == pytest.approx(2.0, rel=0.3), s["final_estimates"]
 
 

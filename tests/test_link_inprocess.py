@@ -16,12 +16,12 @@ import pytest
 from drive_emulator.config import DriveParams, EmulatorConfig
 from sarcd.daemon import FAULT, StartupError
 from tests.harness import (
-    LOADED,
     PROTO,
     Spy,
     daemon,
     daemon_config,
     drive,
+    loaded_bound,
     new_channel,
     overran_share,
     settled_rms,
@@ -53,7 +53,7 @@ def test_closed_loop_converges_and_shuts_down_cleanly() -> None:
         # The same daemon on the simulated timeline: 4.96e-4 (threads add their own latency:
         # 5.0e-4 to 7.4e-4 seen on settled rows); PD: 0.13. Twice that on a loaded run
         # (tests/harness.py LOADED).
-        assert rms < (1e-3 if overran_share(s) < LOADED else 2e-3), (rms, overran_share(s))
+        assert rms < loaded_bound(1e-3, s), (rms, overran_share(s))
     frames = spy.frames()
     cmd = last(frames, "CurrentCommand")
     assert cmd["Enable"] == 0 and cmd["Current"] == 0.0

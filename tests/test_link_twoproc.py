@@ -30,7 +30,14 @@ import pytest
 
 from sarcd.rehearsal import rig
 from sarcd.results.record import read_csv
-from tests.harness import LOADED, OVERLOADED, overran_share, settled_rms, tracking_judged
+from tests.harness import (
+    LOADED,
+    OVERLOADED,
+    loaded_bound,
+    overran_share,
+    settled_rms,
+    tracking_judged,
+)
 
 ROOT = Path(__file__).resolve().parent.parent
 VCAN_RATE = float(os.environ.get("SARC_VCAN_RATE", "500"))
@@ -193,15 +200,16 @@ def test_axes_on_one_bus_each_track_like_their_own_simulation(bus: str, n: int,
         # a busy machine left enough of them (the simulated-timeline tests judge always).
         got, share = settled_rms(cols, 1 / rate, since=cols["t"][-1] / 2)
         ref = sim_rms_half(int(node), rate, bus, n)
-        # On the host 1.5x of the axis's own simulation, 3x on a loaded run (LOADED above; an
-        # offline replay of such a run's own skipped slots tracks at 1.0-1.1x: what costs is
-        # the late wake-ups, p99 2.5 ms of a 2 ms period, which the simulator does not have).
+        # On the host 1.5x of the axis's own simulation, 3x on a loaded run
+        # (tests/harness.loaded_bound; an offline replay of such a run's own skipped slots
+        # tracks at 1.0-1.1x: what costs is the late wake-ups, p99 2.5 ms of a 2 ms period,
+        # which the simulator does not have).
         # In the guest the 2 ms latency at 50 Hz adds a delay the simulator lacks (module doc),
         # and one emulator integrating two 1 kHz plants under TCG lags real time: with a CPU
         # hog on the host, 82 of 166 cycles overran and axis 1 tracked at 4.7e-3 rad on its
         # settled rows. There the test asks for convergence, not its figure: under 1e-2, where
         # PD is at 0.13 and an axis on another axis's reference or motor is 0.1 rad off.
-        bound = (1.5 if overran < LOADED else 3.0) * ref if bus == "netns-udp" else 1e-2
+        bound = loaded_bound(1.5 * ref, s) if bus == "netns-udp" else 1e-2
         if tracking_judged(share, s):
             assert got <= bound, (node, got, ref, share, overran)
 

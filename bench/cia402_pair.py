@@ -84,7 +84,8 @@ def master_role(bus_cfg: BusConfig, args: argparse.Namespace) -> dict:
             sched.wait()
             t = sched.k * period
             link.start_cycle(sched.k)
-            samples = link.collect(sched.due() + 0.7 * period)
+            # The drive's window from the SYNC, as sarcd counts it (sarcd/daemon/core.py).
+            samples = link.collect(time.monotonic() + 0.7 * period)
             missed += len(link.nodes) - len(samples)
             for n, s in samples.items():
                 if s.fault:

@@ -106,7 +106,9 @@ def host(mode: str, scn: sim.Scenario, bus_kind: str, heartbeat_timeout: float) 
             if now < due:
                 time.sleep(due - now)
             link.start_cycle(k)
-            got = link.collect(due + 0.7 * period)
+            # The drive's window from the request, as sarcd counts it (sarcd/daemon/core.py):
+            # a cycle that woke late still gives the drive all of it.
+            got = link.collect(time.monotonic() + 0.7 * period)
             s = got.get(0)
             if s is None:
                 misses += 1

@@ -105,7 +105,8 @@ def bare_cycle(bus: rig.Bus, n_axes: int, rate: float, seconds: float) -> dict[s
         while sched.due() - sched.t0 < seconds:
             sched.wait()
             b.send(sync, timeout=period)
-            got, deadline = 0, sched.due() + 0.7 * period
+            # The answers' window from the request, as sarcd counts it (core.py).
+            got, deadline = 0, time.monotonic() + 0.7 * period
             while got < n_axes:
                 msg = b.recv(timeout=max(0.0, deadline - time.monotonic()))
                 if msg is None:

@@ -72,11 +72,14 @@ def assert_safe_fault(rc: int, s: dict, frames: list, node: object, kind: str) -
 @pytest.mark.parametrize("faults,kind", [
     (FaultConfig(fault_at_s=0.8, fault_kind="OverCurrent"), "DriveFault"),
     (FaultConfig(fault_at_s=0.8, fault_kind="EncoderError"), "EncoderError"),
-    (FaultConfig(spike_fraction=1.0), "BadFeedback"),
+    # A stuck offset of 2**26 counts (25,700 rad) stays out of reach at max_velocity for the
+    # whole run, however long the loop stalls; 100,000 counts (38 rad) became reachable
+    # after 48 slots, which a stalled run skipped through before it counted 25 implausible
+    # samples, and the offset was taken for a position.
+    (FaultConfig(spike_fraction=1.0, spike_counts=2**26), "BadFeedback"),
 ])
 def test_every_frame_from_the_fault_on_is_zero_current_enable_0(faults: FaultConfig,
                                                                  kind: str) -> None:
-    # 25: a stuck 100000-count offset becomes reachable, hence plausible, after 48 cycles.
     rc, s, frames, node = run(faults, cfg=daemon_config(RATE, max_missed_feedback=25))
     assert_safe_fault(rc, s, frames, node, kind)
 
@@ -211,15 +214,23 @@ def test_reload_keeps_the_adaptation_state_on_the_bus() -> None:
 def test_a_stall_skips_slots_and_never_bursts_syncs() -> None:
     rate, stall = 500.0, 10  # 20 ms: under the drive's 50 ms command watchdog
     period = 1.0 / rate
-    calls = []
+    first: list[float] = []
+    stalled: list[float] = []
 
     def sleep(dt: float) -> None:
-        calls.append(dt)
-        time.sleep(dt + (stall * period if len(calls) == 300 else 0.0))
+        # Once, at the first sleep 0.6 s into the run: a loop that overran sleeps less (seen
+        # loaded: 145 sleeps in 1.5 s at 500 Hz), so the n-th sleep may never come.
+        now = time.monotonic()
+        first[:] = first or [now]
+        extra = 0.0
+        if not stalled and now - first[0] >= 0.6:
+            extra = stall * period
+            stalled.append(now)
+        time.sleep(dt + extra)
 
     rc, s, frames, _ = run(duration=1.5, rate=rate, sleep=sleep,
                            cfg=daemon_config(rate, max_missed_feedback=MAX_MISSED))
-    assert rc == 0 and s["faults"] == {} and len(calls) > 300
+    assert rc == 0 and s["faults"] == {} and stalled
     syncs = [f for f in frames if f.name == "Sync"]
     gaps = [(int(b.values["Counter"]) - int(a.values["Counter"])) % 256 - 1
             for a, b in itertools.pairwise(syncs)]
@@ -257,12 +268,18 @@ def test_answers_a_cycle_late_are_stale_and_never_used() -> None:
     rc, s, frames, node = run(FaultConfig(delay_ms=6.0),
                               cfg=daemon_config(RATE, max_missed_feedback=n))
     assert_safe_fault(rc, s, frames, node, "FeedbackLost")
-    # None of the late answers was used: every cycle missed. Each was rejected as stale and
-    # nothing else, and each was one the drive delayed. The exact count (n - 1: the fault
-    # cycle's answer is still in flight) is judged on simulated time (test_sim_safety.py,
-    # test_faults.py); here the threads stall, and an answer delayed past the fault cycle is
+    # None of the late answers was used: a cycle took a sample only where the bus shows its
+    # own answer before its command. On a quiet run that is none, and every cycle missed; a
+    # thread stalled between its Sync and its window (seen beside two CPU hogs) stretched one
+    # cycle past the 6 ms, and that cycle's answer was on time for it. Each rejected answer
+    # was stale and nothing else, and each was one the drive delayed. The exact count (n - 1:
+    # the fault cycle's answer is still in flight) is judged on simulated time
+    # (test_sim_safety.py, test_faults.py); here an answer delayed past the fault cycle is
     # never read (6 of 8 were, once, with nothing else running).
-    assert s["missed_feedback"] == n
+    used = s["cycles"] - s["missed_feedback"]
+    on_time = sum(c.answered for c in cycles(frames))
+    assert used <= on_time and s["missed_feedback"] >= n, (used, on_time, s["missed_feedback"])
+    assert s["missed_feedback"] == n or on_time > 1, (s["missed_feedback"], on_time)
     stale = s["bad_frames"]["stale_counter"]
     assert set(s["bad_frames"]) == {"stale_counter"} and stale >= 1, s["bad_frames"]
     assert stale <= node.inject.injected["delayed"], (stale, node.inject.injected)

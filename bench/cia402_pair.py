@@ -30,7 +30,7 @@ sys.path.insert(0, str(ROOT))
 from bench.cia402_delay import run as sim_run  # noqa: E402
 from drive_emulator.cia402 import Cia402Config, Cia402Drive, serve  # noqa: E402
 from sarcd import config  # noqa: E402
-from sarcd.config import BusConfig  # noqa: E402
+from sarcd.config import BusConfig, LoopConfig  # noqa: E402
 from sarcd.control import trajectory  # noqa: E402
 from sarcd.daemon.loop import Deadlines  # noqa: E402
 from sarcd.host.bus import open_bus  # noqa: E402
@@ -67,6 +67,7 @@ def master_role(bus_cfg: BusConfig, args: argparse.Namespace) -> dict:
     rate, duration, nodes = args.rate, args.duration, args.nodes
     paper = sim.load_scenario("paper")
     period = 1.0 / rate
+    window = LoopConfig().feedback_window * period  # sarcd's default, from the request
     bus = open_bus(bus_cfg)
     link = Cia402Link(bus, range(1, nodes + 1), period,
                       Cia402LinkConfig(sdo_timeout=args.sdo_timeout))
@@ -84,8 +85,7 @@ def master_role(bus_cfg: BusConfig, args: argparse.Namespace) -> dict:
             sched.wait()
             t = sched.k * period
             link.start_cycle(sched.k)
-            # The drive's window from the SYNC, as sarcd counts it (sarcd/daemon/core.py).
-            samples = link.collect(time.monotonic() + 0.7 * period)
+            samples = link.collect(time.monotonic() + window)  # from the SYNC, as sarcd does
             missed += len(link.nodes) - len(samples)
             for n, s in samples.items():
                 if s.fault:

@@ -36,6 +36,7 @@ sys.path.insert(0, str(ROOT))
 
 from drive_emulator.odrive import ODriveAxis, ODriveConfig  # noqa: E402
 from sarcd import config  # noqa: E402
+from sarcd.config import LoopConfig  # noqa: E402
 from sarcd.control import trajectory  # noqa: E402
 from sarcd.link.base import LinkError  # noqa: E402
 from sarcd.link.odrive import ODriveLink, ODriveLinkConfig  # noqa: E402
@@ -86,6 +87,7 @@ def host(mode: str, scn: sim.Scenario, bus_kind: str, heartbeat_timeout: float) 
     ref_of = trajectory.make(scn.trajectory)
     duration, rate = scn.duration, scn.control_rate_hz
     period = 1.0 / rate
+    window = LoopConfig().feedback_window * period  # sarcd's default, from the request
     bus = open_bus(bus_kind)
     link = ODriveLink(bus, (0,), replace(ODriveLinkConfig(), sampling=mode,
                                          encoder_ms=1e3 / rate,
@@ -106,9 +108,9 @@ def host(mode: str, scn: sim.Scenario, bus_kind: str, heartbeat_timeout: float) 
             if now < due:
                 time.sleep(due - now)
             link.start_cycle(k)
-            # The drive's window from the request, as sarcd counts it (sarcd/daemon/core.py):
-            # a cycle that woke late still gives the drive all of it.
-            got = link.collect(time.monotonic() + 0.7 * period)
+            # From the request, as sarcd counts it (sarcd/daemon/core.py): a cycle that woke
+            # late still gives the drive all of it.
+            got = link.collect(time.monotonic() + window)
             s = got.get(0)
             if s is None:
                 misses += 1

@@ -27,6 +27,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
 from bench import buses  # noqa: E402
+from sarcd.config import LoopConfig  # noqa: E402
 from sarcd.daemon.loop import Deadlines  # noqa: E402
 from sarcd.rehearsal import rig  # noqa: E402
 
@@ -94,6 +95,7 @@ def bare_cycle(bus: rig.Bus, n_axes: int, rate: float, seconds: float) -> dict[s
         if p.stdout is None or p.stdout.readline().strip() != "ready":
             raise RuntimeError("bench/transport.py: the peer did not start")
         period = 1.0 / rate
+        window = LoopConfig().feedback_window * period  # sarcd's default, from the request
         sync = can.Message(arbitration_id=SYNC, data=bytes(1), is_extended_id=False)
         commands = [can.Message(arbitration_id=COMMAND + n, data=bytes(8), is_extended_id=False)
                     for n in range(1, n_axes + 1)]
@@ -105,8 +107,7 @@ def bare_cycle(bus: rig.Bus, n_axes: int, rate: float, seconds: float) -> dict[s
         while sched.due() - sched.t0 < seconds:
             sched.wait()
             b.send(sync, timeout=period)
-            # The answers' window from the request, as sarcd counts it (core.py).
-            got, deadline = 0, time.monotonic() + 0.7 * period
+            got, deadline = 0, time.monotonic() + window
             while got < n_axes:
                 msg = b.recv(timeout=max(0.0, deadline - time.monotonic()))
                 if msg is None:

@@ -221,7 +221,8 @@ def test_a_stall_skips_slots_and_never_bursts_syncs() -> None:
         # Once, at the first sleep 0.6 s into the run: a loop that overran sleeps less (seen
         # loaded: 145 sleeps in 1.5 s at 500 Hz), so the n-th sleep may never come.
         now = time.monotonic()
-        first[:] = first or [now]
+        if not first:
+            first.append(now)
         extra = 0.0
         if not stalled and now - first[0] >= 0.6:
             extra = stall * period

@@ -18,6 +18,7 @@ loop:
 
 counts_per_rev: 16384       # counts/rev of the drive's encoder
 max_velocity: 200.0         # rad/s; faster-looking feedback is implausible and held
+max_following_error: 1.0    # rad; |q - qd| beyond this -> fault FollowingError
 keep_seconds: 120.0         # s of history kept for the summary without --record
 
 controller: sarc            # sarc | pd
@@ -68,8 +69,8 @@ trajectory:
   offset: -0.2              # rad
 
 # Several axes on this bus (one sarcd for all): one entry per node. An entry takes what it does
-# not give (controller, preset, sarc, pd, trajectory, counts_per_rev, max_velocity; whole
-# sections) from the top level above. Without axes: one axis, node bus.node_id.
+# not give (controller, preset, sarc, pd, trajectory, counts_per_rev, max_velocity,
+# max_following_error; whole sections) from the top level above. Without axes: one axis, node bus.node_id.
 # axes:
 #   - node_id: 1
 #   - node_id: 2

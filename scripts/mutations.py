@@ -1,4 +1,5 @@
-"""Issue 12's fifteen one-line mutations: each applied alone must make its tests fail.
+"""One-line mutations of the safety behaviours (issue 12's fifteen, then the following-error
+limit's two): each applied alone must make its tests fail.
 
     .venv/bin/python scripts/mutations.py [--only N,N] [--list]
 
@@ -111,6 +112,18 @@ MUTATIONS = [
              "if self.consecutive_missed > self.max_missed:",
              (f"{SAFETY}::test_feedback_lost_after_exactly_max_missed_with_the_command_held",
               f"{SIM}::test_feedback_lost_after_exactly_max_missed_with_the_command_held")),
+    Mutation("FollowingError: a position beyond max_following_error from the reference",
+             "sarcd/daemon/axis.py",
+             "        if abs(sample.q - ref.q) > limit:\n", "        if abs(sample.q) > limit:\n",
+             ("tests/test_axis_exact.py::test_a_position_at_the_limit_from_the_reference_is_"
+              "followed_and_past_it_trips",)),
+    Mutation("FollowingError is judged on every law step", "sarcd/daemon/axis.py",
+             "        if abs(sample.q - ref.q) > limit:\n",
+             "        if abs(sample.q - ref.q) > limit and self.consecutive_bad:\n",
+             ("tests/test_axis_exact.py::test_a_stuck_offset_the_step_test_comes_to_accept_trips_"
+              "following_error",
+              f"{SIM}::test_a_stuck_offset_within_reach_trips_following_error_before_the_law_"
+              "acts_on_it")),
 ]
 
 

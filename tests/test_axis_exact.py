@@ -9,9 +9,11 @@ on each boundary and one step past it.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import pytest
 
+from sarcd.control import trajectory
 from sarcd.daemon.axis import Axis, AxisFaultError
 from sarcd.daemon.settings import AxisConfig
 from sarcd.link.base import Sample
@@ -22,9 +24,11 @@ COUNT = 2 * math.pi / CPR  # one encoder count, rad
 VMAX = 200.0
 
 
-def axis(max_missed: int = 5, **cfg: float) -> tuple[Axis, list[tuple]]:
+def axis(max_missed: int = 5, **cfg: Any) -> tuple[Axis, list[tuple]]:
+    """An axis whose following-error limit is out of the way unless given: most tests here
+    judge the step test, on positions far from any reference."""
     warnings: list[tuple] = []
-    given = {"counts_per_rev": CPR, "max_velocity": VMAX, **cfg}
+    given = {"counts_per_rev": CPR, "max_velocity": VMAX, "max_following_error": 1e6, **cfg}
     a = Axis(AxisConfig(**given), PERIOD, max_missed, None, lambda *args: warnings.append(args))
     return a, warnings
 
@@ -127,6 +131,58 @@ def test_max_missed_in_a_row_trip_with_the_count_in_the_detail() -> None:
         b.update(2, 2 * PERIOD, at(9.0))
     assert (info.value.kind, info.value.detail) == ("BadFeedback",
                                                     "2 implausible feedbacks in a row")
+
+
+# -- the following-error limit ------------------------------------------------------------------
+
+# A reference at exactly 0.25 rad from t = 0.7 s on: 0.25 + 0.5 and 0.25 - 0.5 are exact floats,
+# so the boundary is the limit itself, not a rounding of it.
+HELD = trajectory.parse({"kind": "step", "height": 0.25, "t_start": 0.5, "ramp": 0.2})
+K_HELD = 200  # t = 0.8 s
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_a_position_at_the_limit_from_the_reference_is_followed_and_past_it_trips(
+        sign: float) -> None:
+    q_at = 0.25 + sign * 0.5
+    q_past = 0.25 + sign * math.nextafter(0.5, math.inf)  # one float further off
+    assert q_past - 0.25 == sign * math.nextafter(0.5, math.inf)
+    a, _ = axis(max_following_error=0.5, trajectory=HELD)
+    assert a.update(K_HELD, K_HELD * PERIOD, at(q_at))[1] is True
+    b, _ = axis(max_following_error=0.5, trajectory=HELD)
+    with pytest.raises(AxisFaultError) as info:
+        b.update(K_HELD, K_HELD * PERIOD, at(q_past))
+    e = q_past - 0.25
+    assert (info.value.kind, info.value.detail) == (
+        "FollowingError", f"position {q_past:.4f} rad is {e:+.4f} rad from the reference "
+                          "0.2500 rad, beyond max_following_error 0.5 rad")
+    # Tripped before the law: nothing computed from that position, nothing recorded.
+    assert b.last_current == 0.0 and len(b.recorder) == 0 and b.law_state == b.ctrl.initial()
+
+
+def test_the_limit_is_the_axis_own() -> None:
+    """Per axis, and the default (1 rad) applies where none is given."""
+    assert AxisConfig().max_following_error == 1.0
+    a, _ = axis(max_following_error=2.0, trajectory=HELD)
+    assert a.update(K_HELD, K_HELD * PERIOD, at(2.25))[1] is True
+    b = Axis(AxisConfig(trajectory=HELD), PERIOD, 5, None, lambda *args: None)
+    assert b.update(K_HELD, K_HELD * PERIOD, at(1.25))[1] is True
+    with pytest.raises(AxisFaultError, match="FollowingError"):
+        b.update(K_HELD + 1, (K_HELD + 1) * PERIOD, at(math.nextafter(1.25, math.inf)))
+
+
+def test_a_stuck_offset_the_step_test_comes_to_accept_trips_following_error() -> None:
+    """A 2 rad offset from cycle 1 on: out of reach at cycles 1 and 2 (0.8 and 1.6 rad at
+    max_velocity), within it at cycle 3 (2.4 rad). The step test takes it there; the limit
+    (1 rad from a reference near 0) stops the axis before the law acts on it."""
+    a, _ = axis(max_following_error=1.0)
+    held, _ = a.update(0, 0.0, at(0.0))
+    assert a.update(1, PERIOD, at(2.0)) == (held, False)
+    assert a.update(2, 2 * PERIOD, at(2.0)) == (held, False)
+    assert a.plausible(3, at(2.0))  # the gap the limit closes
+    with pytest.raises(AxisFaultError, match=r"FollowingError: position 2\.0000 rad"):
+        a.update(3, 3 * PERIOD, at(2.0))
+    assert a.bad_frames == {"implausible": 2} and a.last_current == held and len(a.recorder) == 1
 
 
 # -- a fresh axis, and its summary --------------------------------------------------------------

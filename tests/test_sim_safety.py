@@ -52,7 +52,8 @@ def assert_safe_fault(r, kind: str) -> None:
     assert status[-1]["State"] == 3  # Fault, with its code
     assert status[-1]["FaultCode"] == {"FeedbackLost": 1, "DriveFault": 2, "NonFinite": 3,
                                        "BusError": 4, "ControllerConflict": 5,
-                                       "EncoderError": 6, "BadFeedback": 7}[kind]
+                                       "EncoderError": 6, "BadFeedback": 7,
+                                       "FollowingError": 8}[kind]
 
 
 FAULT_LINE = "fault {}: {}; commanding zero current and disabling every drive"
@@ -84,6 +85,26 @@ def test_every_fault_ends_in_zero_current_enable_0(faults: FaultConfig, kind: st
         assert r.summary["bad_frames"]["stale_counter"] == 4  # the 5th is still in flight
     if kind == "BadFeedback":
         assert r.summary["bad_frames"]["implausible"] == 5
+
+
+def test_a_stuck_offset_within_reach_trips_following_error_before_the_law_acts_on_it(
+        caplog: pytest.LogCaptureFixture) -> None:
+    """2 rad (5215 counts) added to every feedback from Running on, at 250 Hz: out of the step
+    test's reach at max_velocity for two cycles (0.8, 1.6 rad), within it at the third. The
+    axis trips FollowingError there: the commands are the first law step's current, held
+    twice, then zero; the offset position never becomes a current."""
+    with caplog.at_level(logging.ERROR, logger="sarcd"):
+        r = run(sim_config(RATE), faults=FaultConfig(spike_fraction=1.0, spike_counts=5215))
+    assert_safe_fault(r, "FollowingError")
+    assert r.summary["bad_frames"] == {"implausible": 2} and r.summary["cycles"] == 4
+    first = commands(r.frames)[1]["Current"]
+    assert [c["Current"] for c in commands(r.frames)] == [0.0, first, first, first, 0.0, 0.0]
+    assert abs(first) < 10.0  # the paper's first step, not the 40 A limit
+    [line] = [m.getMessage() for m in caplog.records]
+    assert re.fullmatch(FAULT_LINE.format("FollowingError", r"position 1\.99\d\d rad is "
+                                          r"\+2\.00\d\d rad from the reference -?0\.\d{4} "
+                                          r"rad, beyond max_following_error 1 rad"),
+                        line), line
 
 
 @pytest.mark.parametrize("code,kind", [(3, "EncoderError"), (2, "DriveFault"),

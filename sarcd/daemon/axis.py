@@ -104,6 +104,14 @@ class Axis:
                                      f"with no fault, in {self.consecutive_disabled} cycles in a "
                                      "row of commanding it enabled")
         ref = self.ref_of(t)
+        # The step test alone lets a stuck offset through: its reach grows with every slot
+        # since the last good sample, held ones and stalls included. Whatever the timing, a
+        # position this far from the reference is not to be acted on.
+        limit = self.cfg.max_following_error
+        if abs(sample.q - ref.q) > limit:
+            raise AxisFaultError("FollowingError", f"position {sample.q:.4f} rad is "
+                                 f"{sample.q - ref.q:+.4f} rad from the reference {ref.q:.4f} "
+                                 f"rad, beyond max_following_error {limit:g} rad")
         out = self.ctrl.step(self.law_state, t, sample.q, sample.qdot, ref)
         est = self.ctrl.estimates(out.state)
         if not (math.isfinite(out.current) and all(map(math.isfinite, est.values()))):

@@ -22,7 +22,8 @@ TELEMETRY_NODES = (0, 15)
 
 @dataclass(frozen=True)
 class DriveLimits:
-    """What sarcd trusts of one drive's feedback (the top-level keys, and each axis's)."""
+    """What sarcd trusts of one drive's feedback, and how far its axis may stray from its
+    reference (the top-level keys, and each axis's)."""
 
     counts_per_rev: int = option(16384, unit="counts/rev", ge=4, le=2**24,
                                  doc="the drive's encoder resolution")
@@ -31,6 +32,11 @@ class DriveLimits:
         doc="feedback implying a faster motion (its velocity, or its position step since the "
             "last good sample) is implausible: counted, held like a missed one, and "
             "max_missed_feedback in a row trip BadFeedback")
+    max_following_error: float = option(
+        1.0, unit="rad", gt=0.0,
+        doc="|q - qd| beyond this trips FollowingError at once: the axis is not following its "
+            "reference (jammed, running away on a reversed encoder, or an offset position the "
+            "step test let through); set it to a few times the machine's worst tracking error")
 
 
 @dataclass(frozen=True)

@@ -28,6 +28,7 @@ class ControllerFault(IntEnum):
     ControllerConflict = 5
     EncoderError = 6
     BadFeedback = 7
+    FollowingError = 8
 
 
 class DriveState(IntEnum):

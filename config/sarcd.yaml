@@ -70,7 +70,8 @@ trajectory:
 
 # Several axes on this bus (one sarcd for all): one entry per node. An entry takes what it does
 # not give (controller, preset, sarc, pd, trajectory, counts_per_rev, max_velocity,
-# max_following_error; whole sections) from the top level above. Without axes: one axis, node bus.node_id.
+# max_following_error; whole sections) from the top level above. Without axes: one axis, node
+# bus.node_id.
 # axes:
 #   - node_id: 1
 #   - node_id: 2

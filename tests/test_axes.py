@@ -43,7 +43,7 @@ LIGHT = PlantParams(motor=MotorParams(J=1.2, B=6.0))  # axis 2's motor differs f
 def two_axis_config(rate: float = RATE, **loop: float) -> DaemonConfig:
     base = daemon_config(rate, **loop)
     ax = {k: getattr(base, k) for k in ("controller", "preset", "sarc", "pd",
-                                        "counts_per_rev", "max_velocity")}
+                                        "counts_per_rev", "max_velocity", "max_following_error")}
     return replace(base, axes=(AxisConfig(node_id=1, trajectory=base.trajectory, **ax),
                                AxisConfig(node_id=2, trajectory=SINE, **ax)))
 
@@ -65,16 +65,19 @@ def test_axes_inherit_the_top_level_and_override_whole_sections(tmp_path: Path) 
 controller: pd
 pd: {kp: 12.0}
 counts_per_rev: 4096
+max_following_error: 0.3
 axes:
   - node_id: 2
   - node_id: 5
     controller: sarc
     trajectory: {kind: sine, amplitude: 0.1}
+    max_following_error: 2.0
 """))
     a, b = axes_of(cfg)
-    assert (a.node_id, a.controller, a.pd.kp, a.counts_per_rev) == (2, "pd", 12.0, 4096)
-    assert (b.node_id, b.controller, b.trajectory.kind, b.trajectory.params.amplitude) == \
-        (5, "sarc", "sine", 0.1)
+    assert (a.node_id, a.controller, a.pd.kp, a.counts_per_rev, a.max_following_error) == \
+        (2, "pd", 12.0, 4096, 0.3)
+    assert (b.node_id, b.controller, b.trajectory.kind, b.trajectory.params.amplitude,
+            b.max_following_error) == (5, "sarc", "sine", 0.1, 2.0)
     assert b.trajectory.params.omega == trajectory.Sine().omega
 
 

@@ -149,15 +149,33 @@ def test_a_position_at_the_limit_from_the_reference_is_followed_and_past_it_trip
     assert q_past - 0.25 == sign * math.nextafter(0.5, math.inf)
     a, _ = axis(max_following_error=0.5, trajectory=HELD)
     assert a.update(K_HELD, K_HELD * PERIOD, at(q_at))[1] is True
+    state, current, rows = a.law_state, a.last_current, len(a.recorder)
+    with pytest.raises(AxisFaultError) as info:
+        a.update(K_HELD + 1, (K_HELD + 1) * PERIOD, at(q_past))
+    e = q_past - 0.25
+    detail = f"position {q_past:.4f} rad is {e:+.4f} rad from the reference 0.2500 rad, " \
+             "beyond max_following_error 0.5 rad"
+    assert (info.value.kind, info.value.detail) == ("FollowingError", detail)
+    # Tripped before the law: nothing computed from that position, nothing recorded.
+    assert (a.law_state, a.last_current, len(a.recorder)) == (state, current, rows)
+    # On an axis's first sample the detail says why it may be there: no homing.
     b, _ = axis(max_following_error=0.5, trajectory=HELD)
     with pytest.raises(AxisFaultError) as info:
         b.update(K_HELD, K_HELD * PERIOD, at(q_past))
-    e = q_past - 0.25
-    assert (info.value.kind, info.value.detail) == (
-        "FollowingError", f"position {q_past:.4f} rad is {e:+.4f} rad from the reference "
-                          "0.2500 rad, beyond max_following_error 0.5 rad")
-    # Tripped before the law: nothing computed from that position, nothing recorded.
+    assert info.value.detail == detail + " on its first sample (sarcd does no homing: start " \
+                                         "the axis within it of the reference)"
     assert b.last_current == 0.0 and len(b.recorder) == 0 and b.law_state == b.ctrl.initial()
+
+
+@pytest.mark.parametrize("fault", [("EncoderError", "drive reports an encoder error"),
+                                   ("DriveFault", "feedback carries the drive's fault bit")])
+def test_a_drive_fault_names_itself_before_a_following_error(fault: tuple[str, str]) -> None:
+    """A faulted drive's position may be garbage: its own fault is the one reported."""
+    a, _ = axis(max_following_error=0.5)
+    a.update(0, 0.0, at(0.0))
+    with pytest.raises(AxisFaultError) as info:
+        a.update(1, PERIOD, Sample(0.7, 0.0, 0.0, True, fault))
+    assert (info.value.kind, info.value.detail) == fault
 
 
 def test_the_limit_is_the_axis_own() -> None:

@@ -106,7 +106,10 @@ def test_state_and_fault_enums_are_the_dbc_value_tables(message: str, signal: st
                                                         enum: str) -> None:
     from sarcd.frames import states
 
-    table = P[message].by_name[signal].choices
+    sig = P[message].by_name[signal]
     # The DBC's "None" is the enum's NoFault (None is Python's).
     assert {m.value: m.name for m in getattr(states, enum)} == \
-        {k: "NoFault" if v == "None" else v for k, v in table.items()}
+        {k: "NoFault" if v == "None" else v for k, v in sig.choices.items()}
+    # The signal's range is the table's: telemetry clips to it, so a code past it would go out
+    # as another code.
+    assert (sig.minimum, sig.maximum) == (0, max(getattr(states, enum)))

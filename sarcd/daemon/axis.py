@@ -90,6 +90,7 @@ class Axis:
                       k & 0xFF, sample.q, sample.qdot, self.last_current)
             return self.last_current, False
         self.consecutive_bad = 0
+        first = self.last_good is None
         self.last_good = (k, sample.q)
         if sample.fault is not None:
             raise AxisFaultError(*sample.fault)
@@ -106,12 +107,16 @@ class Axis:
         ref = self.ref_of(t)
         # The step test alone lets a stuck offset through: its reach grows with every slot
         # since the last good sample, held ones and stalls included. Whatever the timing, a
-        # position this far from the reference is not to be acted on.
+        # position this far from the reference is not to be acted on. The reference is
+        # absolute and sarcd does no homing, so an axis left elsewhere by an earlier run stops
+        # on its first sample instead of being pulled back at the current limit.
         limit = self.cfg.max_following_error
         if abs(sample.q - ref.q) > limit:
+            where = " on its first sample (sarcd does no homing: start the axis within it of " \
+                "the reference)" if first else ""
             raise AxisFaultError("FollowingError", f"position {sample.q:.4f} rad is "
                                  f"{sample.q - ref.q:+.4f} rad from the reference {ref.q:.4f} "
-                                 f"rad, beyond max_following_error {limit:g} rad")
+                                 f"rad, beyond max_following_error {limit:g} rad{where}")
         out = self.ctrl.step(self.law_state, t, sample.q, sample.qdot, ref)
         est = self.ctrl.estimates(out.state)
         if not (math.isfinite(out.current) and all(map(math.isfinite, est.values()))):

@@ -14,7 +14,13 @@ from sarcd import config
 from sarcd.config import BusConfig
 from sarcd.control import trajectory
 from sarcd.daemon import DaemonConfig, bus_load_pct, check
-from sarcd.daemon.settings import AxisConfig, axes_of, link_frames, reload_changes
+from sarcd.daemon.settings import (
+    INHERITED,
+    AxisConfig,
+    axes_of,
+    link_frames,
+    reload_changes,
+)
 from sarcd.host.bus import open_bus
 from sarcd.link.base import receive_ids
 from sarcd.plant.motor import MotorParams
@@ -42,8 +48,7 @@ LIGHT = PlantParams(motor=MotorParams(J=1.2, B=6.0))  # axis 2's motor differs f
 
 def two_axis_config(rate: float = RATE, **loop: float) -> DaemonConfig:
     base = daemon_config(rate, **loop)
-    ax = {k: getattr(base, k) for k in ("controller", "preset", "sarc", "pd",
-                                        "counts_per_rev", "max_velocity", "max_following_error")}
+    ax = {k: getattr(base, k) for k in INHERITED if k != "trajectory"}
     return replace(base, axes=(AxisConfig(node_id=1, trajectory=base.trajectory, **ax),
                                AxisConfig(node_id=2, trajectory=SINE, **ax)))
 

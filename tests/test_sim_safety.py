@@ -25,6 +25,7 @@ from sarcd import config
 from sarcd.config import BusConfig
 from sarcd.daemon import Daemon, DaemonConfig, StartupError
 from sarcd.daemon.settings import INHERITED, AxisConfig
+from sarcd.frames.states import ControllerFault, ControllerState
 from sarcd.rehearsal import sim
 from tests.busrig import commands, cycles, from_last_sync, off
 from tests.conftest import run_summary
@@ -49,11 +50,9 @@ def assert_safe_fault(r, kind: str) -> None:
     assert off(before[0]) and all(c["Enable"] == 1 for c in before[1:])
     assert r.drive.state == 0
     status = [f.values for f in r.frames if f.name == "ControllerStatus"]
-    assert status[-1]["State"] == 3  # Fault, with its code
-    assert status[-1]["FaultCode"] == {"FeedbackLost": 1, "DriveFault": 2, "NonFinite": 3,
-                                       "BusError": 4, "ControllerConflict": 5,
-                                       "EncoderError": 6, "BadFeedback": 7,
-                                       "FollowingError": 8}[kind]
+    # Fault, with its code (the enums are the DBC's value tables: tests/test_protocol.py).
+    assert status[-1]["State"] == ControllerState.Fault
+    assert status[-1]["FaultCode"] == ControllerFault[kind]
 
 
 FAULT_LINE = "fault {}: {}; commanding zero current and disabling every drive"

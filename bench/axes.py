@@ -1,15 +1,23 @@
 """Several axes on one bus, two processes: sarcd's CPU per axis per cycle, latency, overruns,
-each against the machine's floor measured in the same run.
+each against the machine's floor measured right before it.
 
     python bench/axes.py [--cases 1x500 2x500 4x500 1x1000 2x1000 1x2000] [--duration 10]
-                         [--rt-priority 50] [--pin] [--json bench/results/axes.json]
+                         [--rt-priority 50] [--placement none,split,shared]
+                         [--json bench/results/axes.json]
 
 A case NxR is N axes at R Hz: one sarcd (``axes:``, node 1 the paper's reference, the others
 sines of their own) and one ``drive-emulator --nodes 1..N`` (node n's motor J = 2/n^0.5), over
 vcan0 where it exists, else udp_multicast in a private network namespace (root). Before each
-rate, the bare sleep loop of bench/sleep_baseline.py at that period gives the floor: the share
+run, the bare sleep loop of bench/sleep_baseline.py at that period gives the floor: the share
 of wake-ups later than one period, which sarcd would count as overruns with no work at all.
 Each axis's RMS error over [T/2, T] is compared with its own sarc-sim sampled run.
+
+``--placement``: ``none`` leaves both processes to the scheduler; ``split`` puts sarcd (and
+the floor's loop) on CPU 1 and the emulator on CPU 0, as a deployment isolates the controller
+from other work; ``shared`` puts both on CPU 1, so that the emulator's answer (and sarcd's
+wake-up on it) needs no other CPU woken. Several placements run each case once per
+placement, one after the other; with the floor, every run records bench/wakeup.py's process
+round trip on one CPU and across two.
 """
 
 from __future__ import annotations
@@ -26,7 +34,7 @@ import yaml
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
-from bench import buses  # noqa: E402
+from bench import buses, wakeup  # noqa: E402
 from bench.progress import Progress  # noqa: E402
 from bench.sleep_baseline import measure  # noqa: E402
 from bench.transport import bare_cycle  # noqa: E402
@@ -56,6 +64,16 @@ def sim_rms_half(n: int, rate: float, duration: float) -> float:
     return record_summary(res["columns"], res["period"])["rms_error_half"]
 
 
+def bus_load(n_axes: int, rate: float) -> tuple[float, str | None]:
+    """sarcd's bus-load figure for the case, and why its check would refuse it (or None)."""
+    cfg = DaemonConfig()
+    load = bus_load_pct(replace(cfg, loop=replace(cfg.loop, rate_hz=rate),
+                                axes=tuple(AxisConfig(node_id=n) for n in range(1, n_axes + 1))))
+    if load > cfg.bus.max_load_pct:
+        return load, f"bus load {load:.0f}% > {cfg.bus.max_load_pct:g}%"
+    return load, None
+
+
 def run_case(bus: rig.Bus, n_axes: int, rate: float, duration: float, sarcd_args: list[str],
              emu_args: list[str], out: Path, timer_slack_ns: int | None = None) -> dict:
     nodes = list(range(1, n_axes + 1))
@@ -67,11 +85,6 @@ def run_case(bus: rig.Bus, n_axes: int, rate: float, duration: float, sarcd_args
     out.mkdir(parents=True, exist_ok=True)
     (out / "sarcd.yaml").write_text(yaml.safe_dump(sarcd))
     (out / "emulator.yaml").write_text(yaml.safe_dump(emu))
-    cfg = DaemonConfig()
-    load = bus_load_pct(replace(cfg, loop=replace(cfg.loop, rate_hz=rate),
-                                axes=tuple(AxisConfig(node_id=n) for n in nodes)))
-    if load > cfg.bus.max_load_pct:
-        return {"refused": f"bus load {load:.0f}% > {cfg.bus.max_load_pct:g}%"}
     res = rig.run_pair(bus, out, duration,
                        ["--rate", str(rate), "--config", str(out / "sarcd.yaml"), *sarcd_args],
                        ["--config", str(out / "emulator.yaml"), "--nodes",
@@ -79,7 +92,7 @@ def run_case(bus: rig.Bus, n_axes: int, rate: float, duration: float, sarcd_args
     s = res["summary"]
     slots = s["cycles"] + s["skipped_slots"]
     emu_out = res["emulator"]
-    row = {"bus_load_pct": load, "cycles": s["cycles"], "overruns": s["overruns"],
+    row = {"cycles": s["cycles"], "overruns": s["overruns"],
            "overrun_pct": 100.0 * s["overruns"] / max(slots, 1),
            "missed_feedback": s["missed_feedback"], "latency_us": s["latency_us"],
            "cpu_us_per_cycle": 1e6 * s["cpu_loop_s"] / max(s["cycles"], 1),
@@ -93,6 +106,21 @@ def run_case(bus: rig.Bus, n_axes: int, rate: float, duration: float, sarcd_args
     return row
 
 
+# sarcd's CPU and the emulator's; "none" leaves both to the scheduler.
+PLACEMENTS: dict[str, tuple[int, int] | None] = {"none": None, "split": (1, 0), "shared": (1, 1)}
+
+
+def placements(text: str) -> list[str]:
+    names = text.split(",")
+    for name in names:
+        if name not in PLACEMENTS:
+            raise argparse.ArgumentTypeError(
+                f"unknown placement {name!r} (choose from {', '.join(PLACEMENTS)})")
+    if names != ["none"] and not {0, 1} <= os.sched_getaffinity(0):
+        raise argparse.ArgumentTypeError("placing sarcd and the emulator needs CPUs 0 and 1")
+    return names
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", nargs="+",
@@ -101,60 +129,68 @@ def main() -> int:
     ap.add_argument("--rt-priority", type=int, default=None)
     ap.add_argument("--timer-slack-ns", type=int, default=None,
                     help="sarcd's realtime.timer_slack_ns, and the floor's (Linux default 50 us)")
-    ap.add_argument("--pin", action="store_true",
-                    help="sarcd (and the floor's loop) on CPU 1, the emulator on CPU 0, as a "
-                         "deployment would isolate them")
+    ap.add_argument("--placement", type=placements, default=["none"],
+                    help="comma-separated, each case once per placement: none (the "
+                         "scheduler's choice, the default), split (sarcd and the floor's loop "
+                         "on CPU 1, the emulator on CPU 0), shared (both on CPU 1)")
     ap.add_argument("--json", default=str(HERE / "results" / "axes.json"))
     args = ap.parse_args()
     bus = buses.pick("bench/axes.py")
     rt_args = ["--rt-priority", str(args.rt_priority)] if args.rt_priority else []
-    sarcd_args, emu_args = list(rt_args), list(rt_args)
-    if args.pin:
-        sarcd_args += ["--cpus", "1"]
-        emu_args += ["--cpus", "0"]
     # The floor under the same scheduling and timer slack as sarcd (and on its CPU, below).
     rt.apply(rt.RealtimeConfig(sched_fifo_priority=args.rt_priority,
                                timer_slack_ns=args.timer_slack_ns))
     result: dict = {"bus": bus.interface, "duration_s": args.duration,
                     "rt_priority": args.rt_priority, "timer_slack_ns": args.timer_slack_ns,
-                    "floor": {}, "cases": {}}
+                    "placements": args.placement, "cases": {}}
     progress = Progress("bench/axes.py")
-    for done, case in enumerate(args.cases):
-        progress.update(done / len(args.cases), f"{case} next")
+    runs = [(case, place) for case in args.cases for place in args.placement]
+    for done, (case, place) in enumerate(runs):
+        progress.update(done / len(runs), f"{case} next")
         n_axes, rate = int(case.split("x")[0]), float(case.split("x")[1])
-        key = f"{rate:g}"
-        if key not in result["floor"]:
-            every_cpu = os.sched_getaffinity(0)
-            if args.pin:  # only while measuring: bare_cycle's peer inherits this process's
-                os.sched_setaffinity(0, {1})
-            f = measure(5.0, 1.0 / rate)
-            os.sched_setaffinity(0, every_cpu)
-            result["floor"][key] = f
-            f["late_pct"] = f["over_period_pct"]
-            print(f"floor at {rate:g} Hz: {f['late_pct']:.2f} % wake-ups later than a period, "
-                  f"p99 {f['p99_us']:.0f} us")
+        cpus = PLACEMENTS[place]
+        name = case if args.placement == ["none"] else f"{case}-{place}"
+        load, why = bus_load(n_axes, rate)
+        if why is not None:
+            print(f"{n_axes} axes at {rate:g} Hz: refused ({why})")
+            result["cases"][name] = {"refused": why, "placement": place}
+            continue
+        # The floor right before each run, not once per rate: this machine's stalls come in
+        # bursts of seconds to minutes, and a floor from minutes earlier says nothing of them.
+        every_cpu = os.sched_getaffinity(0)
+        if cpus is not None:  # only while measuring: children inherit it
+            os.sched_setaffinity(0, {1})
+        f = measure(5.0, 1.0 / rate)
+        os.sched_setaffinity(0, every_cpu)
+        f["late_pct"] = f["over_period_pct"]
+        w = wakeup.measure(int(2.0 * rate), 1.0 / rate)
+        print(f"floor at {rate:g} Hz: {f['late_pct']:.2f} % wake-ups later than a period, "
+              f"p99 {f['p99_us']:.0f} us; a process round trip p50/p99 "
+              + ", ".join(f"{k} {v['p50_us']:.0f}/{v['p99_us']:.0f} us" for k, v in w.items()))
+        sarcd_args, emu_args = list(rt_args), list(rt_args)
+        if cpus:
+            sarcd_args += ["--cpus", str(cpus[0])]
+            emu_args += ["--cpus", str(cpus[1])]
         row = run_case(bus, n_axes, rate, args.duration, sarcd_args, emu_args,
-                       HERE / "results" / f"axes-{case}", args.timer_slack_ns)
-        floor = result["floor"][key]["late_pct"]
-        if "refused" not in row:
-            row["overrun_ratio_to_floor"] = row["overrun_pct"] / floor if floor else None
-            # The same frames with no sarcd and no drive code: the transport's share.
-            bare = row["bare_cycle"] = bare_cycle(bus, n_axes, rate, min(5.0, args.duration))
-            row["cpu_us_per_axis_per_cycle_net"] = \
-                (row["cpu_us_per_cycle"] - bare["cpu_us_per_cycle"]) / n_axes
-            print(f"{n_axes} axes at {rate:g} Hz: overruns {row['overrun_pct']:.2f} % "
-                  f"(floor {floor:.2f} %, x{row['overrun_ratio_to_floor'] or float('nan'):.1f}),"
-                  f" latency p99 {row['latency_us']['p99']:.0f} us, sarcd CPU "
-                  f"{row['cpu_us_per_axis_per_cycle']:.0f} us/axis/cycle "
-                  f"({row['cpu_us_per_axis_per_cycle_net']:.0f} net of the bare loop's "
-                  f"{bare['cpu_us_per_cycle']:.0f} us/cycle, which overran "
-                  f"{bare['overrun_pct']:.2f} %), emulator "
-                  f"{row['cpu_pct_emulator']:.0f} %, missed {row['missed_feedback']}, RMS x sim "
-                  + " ".join(f"{v:.2f}" for v in row["rms_ratio_to_sim"].values())
-                  + f", faults {row['faults'] or 'none'}")
-        else:
-            print(f"{n_axes} axes at {rate:g} Hz: refused ({row['refused']})")
-        result["cases"][case] = row
+                       HERE / "results" / f"axes-{name}", args.timer_slack_ns)
+        floor = f["late_pct"]
+        row.update(placement=place, bus_load_pct=load, floor=f, wakeup=w,
+                   overrun_ratio_to_floor=row["overrun_pct"] / floor if floor else None)
+        # The same frames with no sarcd and no drive code: the transport's share.
+        bare = row["bare_cycle"] = bare_cycle(bus, n_axes, rate, min(5.0, args.duration), cpus)
+        row["cpu_us_per_axis_per_cycle_net"] = \
+            (row["cpu_us_per_cycle"] - bare["cpu_us_per_cycle"]) / n_axes
+        print(f"{n_axes} axes at {rate:g} Hz ({place}): overruns {row['overrun_pct']:.2f} % "
+              f"(floor {floor:.2f} %, x{row['overrun_ratio_to_floor'] or float('nan'):.1f}),"
+              f" latency p99 {row['latency_us']['p99']:.0f} us, sarcd CPU "
+              f"{row['cpu_us_per_axis_per_cycle']:.0f} us/axis/cycle "
+              f"({row['cpu_us_per_axis_per_cycle_net']:.0f} net of the bare loop's "
+              f"{bare['cpu_us_per_cycle']:.0f} us/cycle, which overran "
+              f"{bare['overrun_pct']:.2f} %), emulator "
+              f"{row['cpu_pct_emulator']:.0f} %, missed {row['missed_feedback']}, RMS x sim "
+              + " ".join(f"{v:.2f}" for v in row["rms_ratio_to_sim"].values())
+              + f", faults {row['faults'] or 'none'}")
+        result["cases"][name] = row
     progress.close()
     Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
     return 0

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import time
@@ -85,11 +86,16 @@ def peer(bus: rig.Bus, n_axes: int) -> None:
         b.shutdown()
 
 
-def bare_cycle(bus: rig.Bus, n_axes: int, rate: float, seconds: float) -> dict[str, float]:
+def bare_cycle(bus: rig.Bus, n_axes: int, rate: float, seconds: float,
+               cpus: tuple[int, int] | None = None) -> dict[str, float]:
     """CPU microseconds per cycle of sarcd's frame pattern with no sarcd code, and how many
-    cycles got all their answers within the period."""
+    cycles got all their answers within the period; ``cpus``: the loop's CPU and the peer's,
+    as bench/axes.py places sarcd and the emulator."""
+    every_cpu = os.sched_getaffinity(0)
     p = subprocess.Popen([sys.executable, __file__, "--peer", str(n_axes)],
-                         stdout=subprocess.PIPE, text=True)
+                         stdout=subprocess.PIPE, text=True,
+                         preexec_fn=None if cpus is None else
+                         lambda: os.sched_setaffinity(0, {cpus[1]}))
     b = can.Bus(interface=bus.interface, channel=bus.channel)
     try:
         if p.stdout is None or p.stdout.readline().strip() != "ready":
@@ -100,6 +106,8 @@ def bare_cycle(bus: rig.Bus, n_axes: int, rate: float, seconds: float) -> dict[s
         commands = [can.Message(arbitration_id=COMMAND + n, data=bytes(8), is_extended_id=False)
                     for n in range(1, n_axes + 1)]
         answer_ids = {ANSWER + n for n in range(1, n_axes + 1)}
+        if cpus is not None:
+            os.sched_setaffinity(0, {cpus[0]})
         sched = Deadlines(period)  # sarcd's scheduler: the same overrun and skip rule
         sched.start()
         cycles = complete = 0
@@ -121,6 +129,7 @@ def bare_cycle(bus: rig.Bus, n_axes: int, rate: float, seconds: float) -> dict[s
         cpu = time.process_time() - cpu0
         b.send(can.Message(arbitration_id=STOP, is_extended_id=False))
     finally:
+        os.sched_setaffinity(0, every_cpu)
         b.shutdown()
         p.wait(timeout=10)
     slots = cycles + sched.skipped

@@ -16,8 +16,9 @@ Each axis's RMS error over [T/2, T] is compared with its own sarc-sim sampled ru
 the floor's loop) on CPU 1 and the emulator on CPU 0, as a deployment isolates the controller
 from other work; ``shared`` puts both on CPU 1, so that the emulator's answer (and sarcd's
 wake-up on it) needs no other CPU woken. Several placements run each case once per
-placement, one after the other; with the floor, every run records bench/wakeup.py's process
-round trip on one CPU and across two.
+placement, one after the other; before its floor, every run records bench/wakeup.py's
+process round trip on one CPU and across two. The floor runs on sarcd's CPU (unpinned for
+``none``) with the emulator not running.
 """
 
 from __future__ import annotations
@@ -98,7 +99,9 @@ def run_case(bus: rig.Bus, n_axes: int, rate: float, duration: float, sarcd_args
            "cpu_us_per_cycle": 1e6 * s["cpu_loop_s"] / max(s["cycles"], 1),
            "cpu_pct_emulator": 100.0 * emu_out.get("cpu_s", float("nan")) /
            max(emu_out.get("wall_s", duration), 1e-9),
-           "faults": s["faults"], "rms_ratio_to_sim": {}}
+           "faults": s["faults"], "rms_ratio_to_sim": {},
+           # what each process's settings did take (a refused affinity only warns)
+           "realtime": {"sarcd": s.get("realtime"), "emulator": emu_out.get("realtime")}}
     row["cpu_us_per_axis_per_cycle"] = row["cpu_us_per_cycle"] / n_axes
     for n in nodes:
         got = s["axes"][str(n)].get("rms_error_half", float("nan"))
@@ -116,7 +119,9 @@ def placements(text: str) -> list[str]:
         if name not in PLACEMENTS:
             raise argparse.ArgumentTypeError(
                 f"unknown placement {name!r} (choose from {', '.join(PLACEMENTS)})")
-    if names != ["none"] and not {0, 1} <= os.sched_getaffinity(0):
+    if len(set(names)) != len(names):  # a second run of one would overwrite the first's
+        raise argparse.ArgumentTypeError(f"a placement named twice in {text!r}")
+    if any(PLACEMENTS[n] for n in names) and not {0, 1} <= os.sched_getaffinity(0):
         raise argparse.ArgumentTypeError("placing sarcd and the emulator needs CPUs 0 and 1")
     return names
 
@@ -155,15 +160,17 @@ def main() -> int:
             print(f"{n_axes} axes at {rate:g} Hz: refused ({why})")
             result["cases"][name] = {"refused": why, "placement": place}
             continue
+        w = wakeup.measure(int(2.0 * rate), 1.0 / rate)
         # The floor right before each run, not once per rate: this machine's stalls come in
         # bursts of seconds to minutes, and a floor from minutes earlier says nothing of them.
         every_cpu = os.sched_getaffinity(0)
-        if cpus is not None:  # only while measuring: children inherit it
-            os.sched_setaffinity(0, {1})
-        f = measure(5.0, 1.0 / rate)
-        os.sched_setaffinity(0, every_cpu)
+        try:
+            if cpus is not None:  # on sarcd's CPU, only while measuring: children inherit it
+                os.sched_setaffinity(0, {cpus[0]})
+            f = measure(5.0, 1.0 / rate)
+        finally:
+            os.sched_setaffinity(0, every_cpu)
         f["late_pct"] = f["over_period_pct"]
-        w = wakeup.measure(int(2.0 * rate), 1.0 / rate)
         print(f"floor at {rate:g} Hz: {f['late_pct']:.2f} % wake-ups later than a period, "
               f"p99 {f['p99_us']:.0f} us; a process round trip p50/p99 "
               + ", ".join(f"{k} {v['p50_us']:.0f}/{v['p99_us']:.0f} us" for k, v in w.items()))

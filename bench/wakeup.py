@@ -17,55 +17,90 @@ import json
 import os
 import sys
 import time
+import traceback
 from pathlib import Path
 
 import numpy as np
 
+WARM_UP = 20  # round trips run and dropped first: the peer has just been forked
 
-def round_trips(loop_cpu: int, peer_cpu: int, trips: int, period: float) -> dict[str, float]:
+
+def _peer(to_peer_r: int, back_w: int, cpu: int) -> None:
+    """Report the CPUs it runs on, then answer every byte until the pipe closes."""
+    os.sched_setaffinity(0, {cpu})
+    os.write(back_w, ",".join(map(str, sorted(os.sched_getaffinity(0)))).encode() + b"\n")
+    while os.read(to_peer_r, 1):
+        os.write(back_w, b"a")
+
+
+def _read_line(fd: int) -> bytes:
+    line = b""
+    while not line.endswith(b"\n"):
+        got = os.read(fd, 1)
+        if not got:
+            break
+        line += got
+    return line
+
+
+def round_trips(loop_cpu: int, peer_cpu: int, trips: int, period: float) -> dict:
     """µs of a one-byte pipe round trip, the caller on ``loop_cpu`` and the peer on
-    ``peer_cpu``, one round trip per ``period`` (idle in between)."""
+    ``peer_cpu``, one round trip per ``period`` (idle in between), and the CPUs each process
+    was on. Raises RuntimeError if the peer fails or stops answering."""
     to_peer_r, to_peer_w = os.pipe()
     back_r, back_w = os.pipe()
     every_cpu = os.sched_getaffinity(0)
     pid = os.fork()
-    if pid == 0:  # the peer: answer every byte until the pipe closes
+    if pid == 0:
+        status = 0
         try:
             os.close(to_peer_w)  # else the pipe never reads as closed
             os.close(back_r)
-            os.sched_setaffinity(0, {peer_cpu})
-            while os.read(to_peer_r, 1):
-                os.write(back_w, b"a")
+            _peer(to_peer_r, back_w, peer_cpu)
+        except BaseException:
+            traceback.print_exc()
+            status = 1
         finally:
-            os._exit(0)
+            os._exit(status)
     os.close(to_peer_r)
     os.close(back_w)
-    rt = np.zeros(trips)
+    rt = np.zeros(WARM_UP + trips)
     try:
+        report = _read_line(back_r)
+        if not report.endswith(b"\n"):
+            raise RuntimeError(f"the peer on CPU {peer_cpu} ended before it answered")
+        peer_affinity = [int(c) for c in report.decode().split(",")]
         os.sched_setaffinity(0, {loop_cpu})
+        loop_affinity = sorted(os.sched_getaffinity(0))
         t0 = time.monotonic()
-        for k in range(trips):
+        for k in range(len(rt)):
             due = t0 + k * period
             now = time.monotonic()
             if now < due:
                 time.sleep(due - now)
             t = time.perf_counter()
             os.write(to_peer_w, b"q")
-            os.read(back_r, 1)
+            if os.read(back_r, 1) != b"a":
+                raise RuntimeError(f"the peer on CPU {peer_cpu} stopped answering")
             rt[k] = (time.perf_counter() - t) * 1e6
     finally:
         os.sched_setaffinity(0, every_cpu)
         os.close(to_peer_w)
-        os.waitpid(pid, 0)
+        _, status = os.waitpid(pid, 0)
         os.close(back_r)
-    return {"loop_cpu": loop_cpu, "peer_cpu": peer_cpu, "trips": trips,
+    if status != 0:
+        raise RuntimeError(f"the peer on CPU {peer_cpu} exited with status {status}")
+    rt = rt[WARM_UP:]
+    return {"loop_cpu": loop_cpu, "peer_cpu": peer_cpu, "loop_affinity": loop_affinity,
+            "peer_affinity": peer_affinity, "trips": trips,
             "p50_us": float(np.percentile(rt, 50)), "p90_us": float(np.percentile(rt, 90)),
             "p99_us": float(np.percentile(rt, 99)), "max_us": float(rt.max())}
 
 
-def measure(trips: int = 5000, period: float = 0.0005) -> dict[str, dict[str, float]]:
-    """The round trip on one CPU (1 and 1) and across two (1 and 0); on a one-CPU machine only
-    the first."""
+def measure(trips: int = 5000, period: float = 0.0005) -> dict[str, dict]:
+    """The round trip on one CPU and across two: the caller's second allowed CPU (CPU 1 on
+    this machine) with itself and with its first (CPU 0); with one CPU allowed, only the
+    first."""
     cpus = sorted(os.sched_getaffinity(0))
     loop = cpus[1] if len(cpus) > 1 else cpus[0]
     out = {"same_cpu": round_trips(loop, loop, trips, period)}

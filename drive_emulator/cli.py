@@ -120,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
     if cfg.profile.kind != "native":
-        rt.apply(cfg.realtime)
+        realtime = rt.apply(cfg.realtime)
         log.info("node%s %s on %s %s, %s profile, plant at %s Hz",
                  "s" if len(drives) > 1 else "", ", ".join(str(d.bus.node_id) for d in drives),
                  cfg.bus.interface, cfg.bus.channel, cfg.profile.kind,
@@ -131,7 +131,8 @@ def main(argv: list[str] | None = None) -> int:
             bus.shutdown()
         if args.json:
             sys.stdout.write(json.dumps({"profile": cfg.profile.kind, "nodes": per_node,
-                                         "cpu_s": time.process_time()}) + "\n")
+                                         "cpu_s": time.process_time(),
+                                         "realtime": realtime}) + "\n")
         return EXIT_OK
     nodes = [DriveNode(bus, d) for d in drives]
     for node in nodes:
@@ -139,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
             log.warning("FAULT INJECTION ACTIVE on node %d: %s", node.proto.node_id,
                         {k: v for k, v in as_dict(node.cfg.faults).items()
                          if v != getattr(FaultConfig(), k)})
-    rt.apply(cfg.realtime)
+    realtime = rt.apply(cfg.realtime)
     log.info("node%s %s on %s %s, plant at %s Hz", "s" if len(nodes) > 1 else "",
              ", ".join(str(d.bus.node_id) for d in drives), cfg.bus.interface, cfg.bus.channel,
              ", ".join(f"{d.plant.rate_hz:g}" for d in drives))
@@ -152,7 +153,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         per_node = {str(n.proto.node_id): report(n) for n in nodes}
         out = {**per_node[str(nodes[0].proto.node_id)], "nodes": per_node,
-               "cpu_s": time.process_time(), "wall_s": time.monotonic() - started}
+               "cpu_s": time.process_time(), "wall_s": time.monotonic() - started,
+               "realtime": realtime}
         sys.stdout.write(json.dumps(out) + "\n")
     return EXIT_OK
 

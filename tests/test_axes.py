@@ -3,6 +3,8 @@ in one process (each converging like its own simulator run; a fault on one stops
 
 from __future__ import annotations
 
+import json
+import os
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -233,3 +235,22 @@ def test_emulator_refuses_a_node_given_twice() -> None:
     from drive_emulator.cli import main
 
     assert main(["--interface", "virtual", "--iface", new_channel(), "--nodes", "1,1"]) == 2
+
+
+@pytest.mark.parametrize("profile", ["native", "odrive"])
+def test_emulator_json_says_which_realtime_settings_took(
+        profile: str, capsys: pytest.CaptureFixture[str]) -> None:
+    # bench/axes.py records this beside sarcd's: a refused affinity only warns, and a run
+    # placed on the wrong CPU would otherwise be reported as placed.
+    from drive_emulator.cli import main
+
+    every_cpu = os.sched_getaffinity(0)
+    cpu = max(every_cpu)
+    try:
+        rc = main(["--interface", "virtual", "--iface", new_channel(), "--profile", profile,
+                   "--duration", "0.1", "--json", "--cpus", str(cpu)])
+        assert os.sched_getaffinity(0) == {cpu}
+    finally:
+        os.sched_setaffinity(0, every_cpu)
+    assert rc == 0
+    assert json.loads(capsys.readouterr().out)["realtime"] == {"cpus": str(cpu)}

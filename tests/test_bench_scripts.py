@@ -48,11 +48,31 @@ def test_wakeup_round_trips_end_and_report_each_placement(tmp_path: Path) -> Non
         r = got[name]
         assert r["trips"] == 200
         assert 0 < r["p50_us"] <= r["p90_us"] <= r["p99_us"] <= r["max_us"], r
+        # Where each process did run, as each saw it, not the arguments echoed back.
+        assert r["loop_affinity"] == [r["loop_cpu"]] and r["peer_affinity"] == [r["peer_cpu"]]
         assert (r["loop_cpu"] == r["peer_cpu"]) == (name == "same_cpu"), r
 
 
-def test_axes_refuses_an_unknown_placement_before_touching_the_bus(tmp_path: Path) -> None:
-    p = subprocess.run([sys.executable, str(ROOT / "bench" / "axes.py"), "--placement",
-                        "split,beside"], cwd=tmp_path, capture_output=True, text=True, timeout=60)
+def test_wakeup_leaves_the_caller_as_it_was_and_names_a_failed_peer() -> None:
+    sys.path.insert(0, str(ROOT))
+    from bench import wakeup
+
+    every_cpu = os.sched_getaffinity(0)
+    fds = set(os.listdir("/proc/self/fd"))
+    cpu = max(every_cpu)
+    r = wakeup.round_trips(cpu, cpu, 20, 0.001)
+    assert r["peer_affinity"] == [cpu] and r["trips"] == 20
+    with pytest.raises(RuntimeError, match="the peer on CPU 4095 ended before it answered"):
+        wakeup.round_trips(cpu, 4095, 20, 0.001)  # no such CPU: its affinity call fails
+    assert os.sched_getaffinity(0) == every_cpu
+    assert set(os.listdir("/proc/self/fd")) == fds
+
+
+@pytest.mark.parametrize("arg,why", [
+    ("split,beside", "unknown placement 'beside' (choose from none, split, shared)"),
+    ("shared,split,shared", "a placement named twice in 'shared,split,shared'")])
+def test_axes_refuses_a_bad_placement_list(arg: str, why: str, tmp_path: Path) -> None:
+    p = subprocess.run([sys.executable, str(ROOT / "bench" / "axes.py"), "--placement", arg],
+                       cwd=tmp_path, capture_output=True, text=True, timeout=60)
     assert p.returncode == 2, p.stderr
-    assert "unknown placement 'beside' (choose from none, split, shared)" in p.stderr, p.stderr
+    assert why in p.stderr, p.stderr

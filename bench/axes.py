@@ -36,6 +36,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
 from bench import buses, wakeup  # noqa: E402
+from bench.cpus import on_cpu  # noqa: E402
 from bench.progress import Progress  # noqa: E402
 from bench.sleep_baseline import measure  # noqa: E402
 from bench.transport import bare_cycle  # noqa: E402
@@ -163,13 +164,8 @@ def main() -> int:
         w = wakeup.measure(int(2.0 * rate), 1.0 / rate)
         # The floor right before each run, not once per rate: this machine's stalls come in
         # bursts of seconds to minutes, and a floor from minutes earlier says nothing of them.
-        every_cpu = os.sched_getaffinity(0)
-        try:
-            if cpus is not None:  # on sarcd's CPU, only while measuring: children inherit it
-                os.sched_setaffinity(0, {cpus[0]})
+        with on_cpu(None if cpus is None else cpus[0]):  # sarcd's, only while measuring
             f = measure(5.0, 1.0 / rate)
-        finally:
-            os.sched_setaffinity(0, every_cpu)
         f["late_pct"] = f["over_period_pct"]
         print(f"floor at {rate:g} Hz: {f['late_pct']:.2f} % wake-ups later than a period, "
               f"p99 {f['p99_us']:.0f} us; a process round trip p50/p99 "

@@ -28,6 +28,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
 from bench import buses  # noqa: E402
+from bench.cpus import on_cpu  # noqa: E402
 from sarcd.config import LoopConfig  # noqa: E402
 from sarcd.daemon.loop import Deadlines  # noqa: E402
 from sarcd.rehearsal import rig  # noqa: E402
@@ -91,7 +92,6 @@ def bare_cycle(bus: rig.Bus, n_axes: int, rate: float, seconds: float,
     """CPU microseconds per cycle of sarcd's frame pattern with no sarcd code, and how many
     cycles got all their answers within the period; ``cpus``: the loop's CPU and the peer's,
     as bench/axes.py places sarcd and the emulator."""
-    every_cpu = os.sched_getaffinity(0)
     p = subprocess.Popen([sys.executable, __file__, "--peer", str(n_axes)],
                          stdout=subprocess.PIPE, text=True,
                          preexec_fn=None if cpus is None else
@@ -106,30 +106,28 @@ def bare_cycle(bus: rig.Bus, n_axes: int, rate: float, seconds: float,
         commands = [can.Message(arbitration_id=COMMAND + n, data=bytes(8), is_extended_id=False)
                     for n in range(1, n_axes + 1)]
         answer_ids = {ANSWER + n for n in range(1, n_axes + 1)}
-        if cpus is not None:
-            os.sched_setaffinity(0, {cpus[0]})
-        sched = Deadlines(period)  # sarcd's scheduler: the same overrun and skip rule
-        sched.start()
-        cycles = complete = 0
-        cpu0 = time.process_time()
-        while sched.due() - sched.t0 < seconds:
-            sched.wait()
-            b.send(sync, timeout=period)
-            got, deadline = 0, time.monotonic() + window
-            while got < n_axes:
-                msg = b.recv(timeout=max(0.0, deadline - time.monotonic()))
-                if msg is None:
-                    break
-                got += msg.arbitration_id in answer_ids
-            cycles += 1
-            complete += got == n_axes
-            for c in commands:
-                b.send(c, timeout=period)
-            sched.finish()
-        cpu = time.process_time() - cpu0
+        with on_cpu(None if cpus is None else cpus[0]):
+            sched = Deadlines(period)  # sarcd's scheduler: the same overrun and skip rule
+            sched.start()
+            cycles = complete = 0
+            cpu0 = time.process_time()
+            while sched.due() - sched.t0 < seconds:
+                sched.wait()
+                b.send(sync, timeout=period)
+                got, deadline = 0, time.monotonic() + window
+                while got < n_axes:
+                    msg = b.recv(timeout=max(0.0, deadline - time.monotonic()))
+                    if msg is None:
+                        break
+                    got += msg.arbitration_id in answer_ids
+                cycles += 1
+                complete += got == n_axes
+                for c in commands:
+                    b.send(c, timeout=period)
+                sched.finish()
+            cpu = time.process_time() - cpu0
         b.send(can.Message(arbitration_id=STOP, is_extended_id=False))
     finally:
-        os.sched_setaffinity(0, every_cpu)
         b.shutdown()
         p.wait(timeout=10)
     slots = cycles + sched.skipped

@@ -22,6 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from bench.cpus import on_cpu
+
 WARM_UP = 20  # round trips run and dropped first: the peer has just been forked
 
 
@@ -49,7 +52,6 @@ def round_trips(loop_cpu: int, peer_cpu: int, trips: int, period: float) -> dict
     was on. Raises RuntimeError if the peer fails or stops answering."""
     to_peer_r, to_peer_w = os.pipe()
     back_r, back_w = os.pipe()
-    every_cpu = os.sched_getaffinity(0)
     pid = os.fork()
     if pid == 0:
         status = 0
@@ -70,21 +72,20 @@ def round_trips(loop_cpu: int, peer_cpu: int, trips: int, period: float) -> dict
         if not report.endswith(b"\n"):
             raise RuntimeError(f"the peer on CPU {peer_cpu} ended before it answered")
         peer_affinity = [int(c) for c in report.decode().split(",")]
-        os.sched_setaffinity(0, {loop_cpu})
-        loop_affinity = sorted(os.sched_getaffinity(0))
-        t0 = time.monotonic()
-        for k in range(len(rt)):
-            due = t0 + k * period
-            now = time.monotonic()
-            if now < due:
-                time.sleep(due - now)
-            t = time.perf_counter()
-            os.write(to_peer_w, b"q")
-            if os.read(back_r, 1) != b"a":
-                raise RuntimeError(f"the peer on CPU {peer_cpu} stopped answering")
-            rt[k] = (time.perf_counter() - t) * 1e6
+        with on_cpu(loop_cpu):
+            loop_affinity = sorted(os.sched_getaffinity(0))
+            t0 = time.monotonic()
+            for k in range(len(rt)):
+                due = t0 + k * period
+                now = time.monotonic()
+                if now < due:
+                    time.sleep(due - now)
+                t = time.perf_counter()
+                os.write(to_peer_w, b"q")
+                if os.read(back_r, 1) != b"a":
+                    raise RuntimeError(f"the peer on CPU {peer_cpu} stopped answering")
+                rt[k] = (time.perf_counter() - t) * 1e6
     finally:
-        os.sched_setaffinity(0, every_cpu)
         os.close(to_peer_w)
         _, status = os.waitpid(pid, 0)
         os.close(back_r)

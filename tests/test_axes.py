@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from bench.cpus import on_cpu
 from drive_emulator.config import DriveParams, EmulatorConfig, drives_of
 from sarcd import config
 from sarcd.config import BusConfig
@@ -244,13 +245,10 @@ def test_emulator_json_says_which_realtime_settings_took(
     # placed on the wrong CPU would otherwise be reported as placed.
     from drive_emulator.cli import main
 
-    every_cpu = os.sched_getaffinity(0)
-    cpu = max(every_cpu)
-    try:
+    cpu = max(os.sched_getaffinity(0))
+    with on_cpu(None):  # main pins this process: given back after
         rc = main(["--interface", "virtual", "--iface", new_channel(), "--profile", profile,
                    "--duration", "0.1", "--json", "--cpus", str(cpu)])
         assert os.sched_getaffinity(0) == {cpu}
-    finally:
-        os.sched_setaffinity(0, every_cpu)
     assert rc == 0
     assert json.loads(capsys.readouterr().out)["realtime"] == {"cpus": str(cpu)}

@@ -15,6 +15,8 @@ from pathlib import Path
 
 import pytest
 
+from bench import wakeup
+
 ROOT = Path(__file__).resolve().parent.parent
 SCRIPTS = sorted(p for p in (ROOT / "bench").glob("*.py") if "__main__" in p.read_text())
 
@@ -54,9 +56,6 @@ def test_wakeup_round_trips_end_and_report_each_placement(tmp_path: Path) -> Non
 
 
 def test_wakeup_leaves_the_caller_as_it_was_and_names_a_failed_peer() -> None:
-    sys.path.insert(0, str(ROOT))
-    from bench import wakeup
-
     every_cpu = os.sched_getaffinity(0)
     fds = set(os.listdir("/proc/self/fd"))
     cpu = max(every_cpu)

@@ -127,12 +127,16 @@ def run_once(bus: rig.Bus, rate: float, duration: float, junk_rate: float | None
 
 def bring_up_vcan() -> None:
     """vcan0 as tests/vcan/inside.sh makes it, where the kernel has the module (the guest);
-    elsewhere the first step fails and the run goes to udp_multicast."""
+    elsewhere the first step fails (or its tool is not installed) and the run goes to
+    udp_multicast."""
     if os.geteuid() != 0:
         return
     for cmd in (["modprobe", "vcan"], ["ip", "link", "add", "dev", "vcan0", "type", "vcan"],
                 ["ip", "link", "set", "up", "vcan0"]):
-        if subprocess.run(cmd, capture_output=True).returncode != 0:
+        try:
+            if subprocess.run(cmd, capture_output=True).returncode != 0:
+                return
+        except FileNotFoundError:
             return
 
 

@@ -1,14 +1,16 @@
 """The bus's own CPU cost, with none of sarcd's code: bare python-can send/recv loops.
 
-    python bench/transport.py [--axes 1] [--rate 2000] [--seconds 5] [--json FILE]
+    python bench/transport.py [--axes 1] [--rate 2000] [--seconds 5] [--pipelined] [--json FILE]
 
 ``frame_costs``: two buses in one process; one sends, then receives each frame back
 (udp_multicast hands a sender its own datagrams); the CPU time of a ``send`` and of a ``recv``
 of a waiting frame. ``bare_cycle``: sarcd's cycle with nothing of sarcd in it, against a peer
 process that answers like the drives: sleep to the next deadline, send a Sync-sized frame,
-wait for the N answers, send N command frames. Its CPU per cycle (sleeping, waking on a frame,
-sending and receiving, own echoes included) is the floor of sarcd's CPU per cycle on this
-transport; bench/axes.py measures it in the same run and subtracts it. udp_multicast runs in a
+wait for the N answers, send N command frames. Both ends open the bus as sarcd and the
+emulator do (``open_bus`` with their receive IDs: on udp_multicast our own echoes and other
+IDs dropped in the kernel). Its CPU per cycle (sleeping, waking on a frame, sending and
+receiving) is the floor of sarcd's CPU per cycle on this transport; bench/axes.py measures it
+in the same run and subtracts it. udp_multicast runs in a
 private network namespace.
 """
 
@@ -29,8 +31,9 @@ sys.path.insert(0, str(HERE.parent))
 
 from bench import buses  # noqa: E402
 from bench.cpus import on_cpu  # noqa: E402
-from sarcd.config import LoopConfig  # noqa: E402
+from sarcd.config import BusConfig, LoopConfig  # noqa: E402
 from sarcd.daemon.loop import Deadlines  # noqa: E402
+from sarcd.host.bus import open_bus  # noqa: E402
 from sarcd.rehearsal import rig  # noqa: E402
 
 BATCH = 50  # frames in flight at once: well inside a socket's receive buffer
@@ -69,9 +72,13 @@ def frame_costs(bus: rig.Bus, frames: int = 20000) -> dict[str, float]:
             "recv_us": 1e6 * t_recv / max(received, 1)}
 
 
+def open_as_sarcd(bus: rig.Bus, receive_ids: list[int]) -> can.BusABC:
+    return open_bus(BusConfig(interface=bus.interface, channel=bus.channel), receive_ids)
+
+
 def peer(bus: rig.Bus, n_axes: int) -> None:
     """Answer each Sync with one frame per axis, until the STOP frame."""
-    b = can.Bus(interface=bus.interface, channel=bus.channel)
+    b = open_as_sarcd(bus, [SYNC, STOP, *(COMMAND + n for n in range(1, n_axes + 1))])
     answers = [can.Message(arbitration_id=ANSWER + n, data=bytes(8), is_extended_id=False)
                for n in range(1, n_axes + 1)]
     print("ready", flush=True)
@@ -88,15 +95,19 @@ def peer(bus: rig.Bus, n_axes: int) -> None:
 
 
 def bare_cycle(bus: rig.Bus, n_axes: int, rate: float, seconds: float,
-               cpus: tuple[int, int] | None = None) -> dict[str, float]:
+               cpus: tuple[int, int] | None = None,
+               pipelined: bool = False) -> dict[str, float | str]:
     """CPU microseconds per cycle of sarcd's frame pattern with no sarcd code, and how many
     cycles got all their answers within the period; ``cpus``: the loop's CPU and the peer's,
-    as bench/axes.py places sarcd and the emulator."""
+    as bench/axes.py places sarcd and the emulator. ``pipelined``: not sarcd's cycle but the
+    one that wakes once a period (as an EtherCAT master does): take the answers to the last
+    period's Sync without waiting, send the commands and the next Sync, sleep; it costs the
+    loop a period of feedback delay and asks what that would save."""
     p = subprocess.Popen([sys.executable, __file__, "--peer", str(n_axes)],
                          stdout=subprocess.PIPE, text=True,
                          preexec_fn=None if cpus is None else
                          lambda: os.sched_setaffinity(0, {cpus[1]}))
-    b = can.Bus(interface=bus.interface, channel=bus.channel)
+    b = open_as_sarcd(bus, [ANSWER + n for n in range(1, n_axes + 1)])
     try:
         if p.stdout is None or p.stdout.readline().strip() != "ready":
             raise RuntimeError("bench/transport.py: the peer did not start")
@@ -113,17 +124,24 @@ def bare_cycle(bus: rig.Bus, n_axes: int, rate: float, seconds: float,
             cpu0 = time.process_time()
             while sched.due() - sched.t0 < seconds:
                 sched.wait()
-                b.send(sync, timeout=period)
-                got, deadline = 0, time.monotonic() + window
-                while got < n_axes:
-                    msg = b.recv(timeout=max(0.0, deadline - time.monotonic()))
-                    if msg is None:
-                        break
-                    got += msg.arbitration_id in answer_ids
+                got = 0
+                if pipelined:
+                    while (msg := b.recv(timeout=0.0)) is not None:
+                        got += msg.arbitration_id in answer_ids
+                else:
+                    b.send(sync, timeout=period)
+                    deadline = time.monotonic() + window
+                    while got < n_axes:
+                        msg = b.recv(timeout=max(0.0, deadline - time.monotonic()))
+                        if msg is None:
+                            break
+                        got += msg.arbitration_id in answer_ids
                 cycles += 1
                 complete += got == n_axes
                 for c in commands:
                     b.send(c, timeout=period)
+                if pipelined:
+                    b.send(sync, timeout=period)
                 sched.finish()
             cpu = time.process_time() - cpu0
         b.send(can.Message(arbitration_id=STOP, is_extended_id=False))
@@ -131,7 +149,8 @@ def bare_cycle(bus: rig.Bus, n_axes: int, rate: float, seconds: float,
         b.shutdown()
         p.wait(timeout=10)
     slots = cycles + sched.skipped
-    return {"axes": n_axes, "rate_hz": rate, "cycles": cycles,
+    return {"cycle": "pipelined" if pipelined else "same-cycle", "axes": n_axes,
+            "rate_hz": rate, "cycles": cycles,
             "missed_answers": cycles - complete, "overruns": sched.overruns,
             "overrun_pct": 100.0 * sched.overruns / max(slots, 1),
             "cpu_us_per_cycle": 1e6 * cpu / max(cycles, 1)}
@@ -143,6 +162,8 @@ def main() -> int:
     ap.add_argument("--axes", type=int, default=1)
     ap.add_argument("--rate", type=float, default=2000.0)
     ap.add_argument("--seconds", type=float, default=5.0)
+    ap.add_argument("--pipelined", action="store_true",
+                    help="also the cycle that wakes once a period (answers read a period late)")
     ap.add_argument("--peer", type=int, metavar="N", help=argparse.SUPPRESS)
     ap.add_argument("--json", metavar="FILE")
     args = ap.parse_args()
@@ -150,8 +171,10 @@ def main() -> int:
         peer(rig.VCAN if rig.have_vcan() else rig.UDP, args.peer)
         return 0
     bus = buses.pick("bench/transport.py")
-    out = {"bus": bus.interface, "per_frame": frame_costs(bus, args.frames),
-           "cycle": bare_cycle(bus, args.axes, args.rate, args.seconds)}
+    out: dict = {"bus": bus.interface, "per_frame": frame_costs(bus, args.frames),
+                 "cycle": bare_cycle(bus, args.axes, args.rate, args.seconds)}
+    if args.pipelined:
+        out["pipelined"] = bare_cycle(bus, args.axes, args.rate, args.seconds, pipelined=True)
     print(json.dumps(out))
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=2) + "\n")

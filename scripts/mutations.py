@@ -1,5 +1,6 @@
 """One-line mutations of the safety behaviours (issue 12's fifteen, then the following-error
-limit's two): each applied alone must make its tests fail.
+limit's two, then two of udp_multicast's kernel filter): each applied alone must make its
+tests fail.
 
     .venv/bin/python scripts/mutations.py [--only N,N] [--list]
 
@@ -37,6 +38,7 @@ class Mutation:
 
 SAFETY = "tests/test_safety_frames.py"
 SIM = "tests/test_sim_safety.py"
+UDP = "tests/test_udp_filter.py"
 MUTATIONS = [
     Mutation("every fault ends with zero current and Enable 0", "sarcd/daemon/core.py",
              "        self._set_state(FAULT)\n        self.link.disarm()\n",
@@ -124,6 +126,17 @@ MUTATIONS = [
               "following_error",
               f"{SIM}::test_a_stuck_offset_within_reach_trips_following_error_before_the_law_"
               "acts_on_it")),
+    # The kernel filter on udp_multicast must never lose a frame python-can's checks keep.
+    Mutation("udp_multicast's kernel filter keeps every frame of our IDs",
+             "sarcd/host/udp_filter.py", "            p.keep_if(i)\n",
+             "            p.keep_if(i + 1)\n",
+             (f"{UDP}::test_only_our_ids_from_others_reach_the_socket",
+              f"{UDP}::test_recv_returns_what_python_can_s_filters_keep")),
+    Mutation("udp_multicast's kernel filter passes up what it cannot read",
+             "sarcd/host/udp_filter.py",
+             "        p.op(LD | W | ABS, at)\n        p.keep_unless(_word(key))\n",
+             "        p.op(LD | W | ABS, at)\n",
+             (f"{UDP}::test_only_our_ids_from_others_reach_the_socket",)),
 ]
 
 

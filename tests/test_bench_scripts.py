@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from bench import wakeup
+from bench import junk_flood, wakeup
 
 ROOT = Path(__file__).resolve().parent.parent
 SCRIPTS = sorted(p for p in (ROOT / "bench").glob("*.py") if "__main__" in p.read_text())
@@ -75,3 +75,18 @@ def test_axes_refuses_a_bad_placement_list(arg: str, why: str, tmp_path: Path) -
                        cwd=tmp_path, capture_output=True, text=True, timeout=60)
     assert p.returncode == 2, p.stderr
     assert why in p.stderr, p.stderr
+
+
+def test_junk_flood_without_the_tools_for_vcan_goes_on_to_udp(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """A root machine without kmod (no modprobe) crashed here instead of using udp_multicast."""
+    ran: list[list[str]] = []
+
+    def missing(cmd: list[str], **_kw: object) -> None:
+        ran.append(cmd)
+        raise FileNotFoundError(2, "No such file or directory", cmd[0])
+
+    monkeypatch.setattr(junk_flood.os, "geteuid", lambda: 0)
+    monkeypatch.setattr(junk_flood.subprocess, "run", missing)
+    junk_flood.bring_up_vcan()
+    assert ran == [["modprobe", "vcan"]]  # the first step failed: nothing more tried

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import errno
+import logging
 import os
 import secrets
 import time
@@ -12,6 +13,9 @@ from typing import Any
 import can
 
 from sarcd.config import BusConfig
+from sarcd.host import udp_filter
+
+log = logging.getLogger(__name__)
 
 # Interfaces whose bitrate is a property of the link, set outside the process (ip link).
 LINK_CONFIGURED = {"socketcan", "virtual", "udp_multicast"}
@@ -35,13 +39,34 @@ class DropOwnEchoes(can.BusABC):
     by content would drop a second controller's frame identical to one of ours (a Sync with the
     same counter) after one of our sends failed, or take our own echoes for a stranger's once
     more frames were in flight than it remembered.
+
+    ``kernel_filter``: also drop them, and frames not in ``receive_ids``, in the kernel
+    (``sarcd.host.udp_filter``), so that neither ever wakes the process; the checks here stay.
+    ``kernel_filtered`` says whether the kernel took the filter.
     """
 
-    def __init__(self, inner: can.BusABC) -> None:
+    def __init__(self, inner: can.BusABC, receive_ids: Sequence[int] | None = None,
+                 kernel_filter: bool = False) -> None:
         self.inner = inner
+        # The random part last: the kernel filter matches the token's last 16 characters.
         self.token = f"sarcd-{os.getpid()}-{secrets.token_hex(8)}"
         super().__init__(channel=getattr(inner, "channel_info", "echo-filter"))
         self.channel_info = inner.channel_info
+        self.kernel_filtered = False
+        if kernel_filter:
+            try:
+                udp_filter.attach(inner.fileno(), udp_filter.program(self.token, receive_ids))
+            except (OSError, ValueError, NotImplementedError) as exc:
+                # The filter only saves work: without it the same frames are dropped here.
+                reason = getattr(exc, "strerror", None) or exc
+                log.warning("%s: no kernel receive filter (%s); every datagram of the group "
+                            "wakes this process and is filtered here", self.channel_info,
+                            reason)
+            else:
+                self.kernel_filtered = True
+                log.info("%s: kernel receive filter on (%s)", self.channel_info,
+                         "every ID" if receive_ids is None else
+                         f"{len(set(receive_ids))} IDs")
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         # Tagged for the send only, the caller's message given back as it was (no copy: this
@@ -71,8 +96,8 @@ class DropOwnEchoes(can.BusABC):
 
 def open_bus(cfg: BusConfig, receive_ids: Sequence[int] | None = None) -> can.BusABC:
     """The bus; with ``receive_ids``, python-can ``can_filters`` passing only those standard
-    IDs (on SocketCAN the kernel's CAN_RAW filters; elsewhere python-can filters in user
-    space)."""
+    IDs (on SocketCAN the kernel's CAN_RAW filters; on udp_multicast a socket filter of ours,
+    with python-can's in user space behind it; elsewhere python-can's alone)."""
     kwargs: dict[str, Any] = {}
     if cfg.bitrate is not None and cfg.interface not in LINK_CONFIGURED:
         kwargs["bitrate"] = cfg.bitrate
@@ -95,4 +120,6 @@ def open_bus(cfg: BusConfig, receive_ids: Sequence[int] | None = None) -> can.Bu
                            "install 'sarcd[udp]' for udp_multicast)") from exc
     except (can.CanError, ValueError, NotImplementedError) as exc:
         raise BusOpenError(f"cannot open {cfg.interface} bus {cfg.channel!r}: {exc}") from exc
-    return DropOwnEchoes(bus) if cfg.interface == "udp_multicast" else bus
+    if cfg.interface != "udp_multicast":
+        return bus
+    return DropOwnEchoes(bus, receive_ids, kernel_filter=True)

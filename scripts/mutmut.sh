@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Mutation testing of the safety-critical code with mutmut 3 ([tool.mutmut] in pyproject.toml):
 # the daemon's cycle, safety state machine, reload and configuration checks; the scheduler's
-# deadlines; the SARC and PD steps; the drive node's commands, watchdog and latches. Judged
-# by the deterministic tests only (simulated-time rig, law, scheduler, drive node). Prints the
+# deadlines; the SARC and PD steps; the drive node's commands, watchdog and latches;
+# udp_multicast's kernel filter program. Judged by the deterministic tests only (simulated-time
+# rig, law, scheduler, drive node; the filter over loopback in-process). Prints the
 # score and every surviving mutant with its diff ("not checked": not run yet). Not in CI: on this
 # shared machine it runs 6-50 mutants a minute, 1755 in all.
 #
@@ -37,6 +38,7 @@ SELECTION=(
   'drive_emulator.node.xǁDriveNodeǁadvance_to__*'
   'drive_emulator.node.xǁDriveNodeǁflush_delayed__*'
   'drive_emulator.plant_clock.xǁPlantClockǁ*'
+  'sarcd.host.udp_filter.*'
 )
 report_only=0
 if [ "${1:-}" = --report ]; then report_only=1; shift; fi

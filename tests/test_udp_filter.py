@@ -85,6 +85,98 @@ def test_recv_returns_what_python_can_s_filters_keep(probed: dict) -> None:
                               [0x181, True, ""], [0x181, False, "ff"]]
 
 
+TOKEN = "sarcd-1-0123456789abcdef"
+# sarcd's tokens, "sarcd-<pid>-<16 hex>", are 24 to 30 characters: every length modulo 4.
+TOKENS = [f"sarcd-{pid}-0123456789abcdef" for pid in (1, 12, 123, 1234)]
+
+
+def through_filter(datagrams: list[bytes], ids: list[int] | None,
+                   token: str = TOKEN) -> list[bytes]:
+    """The datagrams a socket with the filter gets, in order: the same program on a plain UDP
+    socket over loopback (unicast, in this process: no namespace, no root), read up to a
+    last frame on ID 0x181."""
+    end = pack_message(can.Message(arbitration_id=0x181, channel=udp_probe.SENTINEL,
+                                   is_extended_id=False))
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as rx, \
+            socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+        rx.bind(("127.0.0.1", 0))
+        rx.settimeout(udp_probe.READ_TIMEOUT_S)
+        udp_filter.attach(rx.fileno(), udp_filter.program(token, ids))
+        for d in [*datagrams, end]:
+            tx.sendto(d, rx.getsockname())
+        out = []
+        while (d := rx.recv(4096)) != end:
+            out.append(d)
+    return out
+
+
+def python_can_s(i: int, ext: bool = False, channel: str | None = None) -> bytes:
+    return pack_message(can.Message(arbitration_id=i, is_extended_id=ext, channel=channel))
+
+
+def near(token: str) -> list[str]:
+    """Channels that are nearly the token: each character changed in turn, one more in front,
+    one more behind."""
+    other = [token[:i] + ("x" if c != "x" else "y") + token[i + 1:] for i, c in enumerate(token)]
+    return [*other, "x" + token, token + "x"]
+
+
+# Datagrams the filter must pass up whatever the IDs: standard IDs over 0x7FF (python-can
+# refuses them on the way in), an empty map where the ID goes, the layouts of udp_probe.
+UNREADABLE = [python_can_s(0x800), python_can_s(0x981),
+              python_can_s(0x183).replace(b"\xcd\x01\x83", b"\x80"),
+              *udp_probe.other_layouts(), *udp_probe.not_python_can_s()]
+
+
+@pytest.mark.parametrize("token", TOKENS, ids=lambda t: f"{len(t)} characters")
+@pytest.mark.parametrize("ids", [udp_probe.RECEIVE_IDS, None], ids=["our IDs", "every ID"])
+def test_the_program_drops_only_our_echoes_and_other_ids(ids: list[int] | None,
+                                                         token: str) -> None:
+    foreign = [python_can_s(i, ext) for i, ext in udp_probe.FOREIGN]
+    kept = [d for d, (i, ext) in zip(foreign, udp_probe.FOREIGN, strict=True)
+            if ids is None or (not ext and i in ids)]
+    strangers = [python_can_s(0x181, channel=c) for c in near(token)]
+    ours = [python_can_s(i, channel=token) for i in (0x005, 0x0C1, 0x181, 0x183)]
+    ours.append(python_can_s(0x181, ext=True, channel=token))
+    assert through_filter([*foreign, *ours, *strangers, *UNREADABLE], ids, token) == \
+        [*kept, *strangers, *UNREADABLE]
+
+
+def test_a_datagram_too_short_for_every_load_is_passed_up() -> None:
+    """The program reads at most up to the token's end after a 5-byte ID; a datagram shorter
+    than that goes up whole (a load past its end would drop it), one that long is read."""
+    own = python_can_s(0x1ABCDE, ext=True, channel=TOKEN)  # a uint32 ID: the longest reach
+    reach = own.index(TOKEN.encode()) + len(TOKEN)
+    assert through_filter([own[:reach - 1], own[:reach]], None) == [own[:reach - 1]]
+
+
+@pytest.mark.parametrize("length", [16, 31])
+def test_tokens_of_16_to_31_characters_are_taken(length: int) -> None:
+    token = "t" * (length - 16) + "0123456789abcdef"
+    assert through_filter([python_can_s(0x181, channel=token)], None, token) == []
+
+
+def program_with_a_jump_over(n: int) -> udp_filter._Program:
+    p = udp_filter._Program()
+    p.jump(udp_filter.JEQ, 0, "far", "next")
+    p.label("next")
+    for _ in range(n):
+        p.op(udp_filter.RET | udp_filter.K, udp_filter.KEEP)
+    p.label("far")
+    p.goto("end")
+    p.label("end")
+    p.op(udp_filter.RET | udp_filter.K, udp_filter.DROP)
+    return p
+
+
+def test_a_jump_out_of_reach_is_refused_not_wrapped() -> None:
+    """BPF's conditional jumps skip at most 255 instructions; a label at 0 is the next one."""
+    insns = program_with_a_jump_over(255).resolve()
+    assert insns[0][1:3] == (255, 0) and insns[256] == (udp_filter.JMP | udp_filter.JA, 0, 0, 0)
+    with pytest.raises(ValueError, match=r"BPF jump to far out of reach \(256\)"):
+        program_with_a_jump_over(256).resolve()
+
+
 def test_every_jump_lands_inside_the_program() -> None:
     # Far more IDs than one 8-bit conditional jump could skip, up to every standard ID.
     for ids in (None, [], [0x181], range(0x100, 0x100 + 200), range(0x800)):
@@ -97,8 +189,8 @@ def test_every_jump_lands_inside_the_program() -> None:
 
 
 @pytest.mark.parametrize(("token", "ids", "match"), [
-    ("sarcd-short", None, "16 to 31 ASCII"),
-    ("sarcd-" + "x" * 26, None, "16 to 31 ASCII"),
+    ("x" * 15, None, "16 to 31 ASCII"),
+    ("x" * 32, None, "16 to 31 ASCII"),
     ("sarcd-1-0123456789abcdef", [0x800], "standard 11-bit"),
     ("sarcd-1-0123456789abcdef", [-1], "standard 11-bit"),
 ])

@@ -40,12 +40,15 @@ def test_the_kernel_takes_the_filter(probed: dict) -> None:
     assert probed["kernel_filtered"] == [True, True]
 
 
+def python_can_s(i: int, ext: bool = False, channel: str | None = None) -> bytes:
+    return pack_message(can.Message(arbitration_id=i, is_extended_id=ext, channel=channel))
+
+
 def sent_in_round_one(probed: dict) -> list[list]:
     """Every datagram of the first round, in order, as ``udp_probe.describe`` reads it."""
-    over_7ff = pack_message(can.Message(arbitration_id=0x981, is_extended_id=False))
     return [*([i, ext, None] for i, ext in udp_probe.FOREIGN),
             *([0x181, False, c] for c in probed["near"]),
-            udp_probe.describe(over_7ff),
+            udp_probe.describe(python_can_s(0x981)),
             *map(udp_probe.describe, udp_probe.other_layouts() + udp_probe.not_python_can_s()),
             [0x181, False, probed["token"]], [0x0C1, False, probed["token"]],
             [0x181, False, udp_probe.SENTINEL]]
@@ -59,9 +62,8 @@ def test_only_our_ids_from_others_reach_the_socket(probed: dict) -> None:
     ours = [[i, False, None] for i, ext in udp_probe.FOREIGN
             if not ext and i in udp_probe.RECEIVE_IDS]
     assert ours == [[0x005, False, None], [0x0C1, False, None], [0x181, False, None]]
-    over_7ff = pack_message(can.Message(arbitration_id=0x981, is_extended_id=False))
     expected = [*ours, *([0x181, False, c] for c in probed["near"]),
-                udp_probe.describe(over_7ff),
+                udp_probe.describe(python_can_s(0x981)),
                 *map(udp_probe.describe,
                      udp_probe.other_layouts() + udp_probe.not_python_can_s()),
                 [0x181, False, udp_probe.SENTINEL]]
@@ -95,8 +97,7 @@ def through_filter(datagrams: list[bytes], ids: list[int] | None,
     """The datagrams a socket with the filter gets, in order: the same program on a plain UDP
     socket over loopback (unicast, in this process: no namespace, no root), read up to a
     last frame on ID 0x181."""
-    end = pack_message(can.Message(arbitration_id=0x181, channel=udp_probe.SENTINEL,
-                                   is_extended_id=False))
+    end = python_can_s(0x181, channel=udp_probe.SENTINEL)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as rx, \
             socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
         rx.bind(("127.0.0.1", 0))
@@ -108,10 +109,6 @@ def through_filter(datagrams: list[bytes], ids: list[int] | None,
         while (d := rx.recv(4096)) != end:
             out.append(d)
     return out
-
-
-def python_can_s(i: int, ext: bool = False, channel: str | None = None) -> bytes:
-    return pack_message(can.Message(arbitration_id=i, is_extended_id=ext, channel=channel))
 
 
 def near(token: str) -> list[str]:

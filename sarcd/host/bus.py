@@ -48,7 +48,6 @@ class DropOwnEchoes(can.BusABC):
     def __init__(self, inner: can.BusABC, receive_ids: Sequence[int] | None = None,
                  kernel_filter: bool = False) -> None:
         self.inner = inner
-        # The random part last: the kernel filter matches the token's last 16 characters.
         self.token = f"sarcd-{os.getpid()}-{secrets.token_hex(8)}"
         super().__init__(channel=getattr(inner, "channel_info", "echo-filter"))
         self.channel_info = inner.channel_info

@@ -19,7 +19,7 @@ from bench.inprocess import (
 from sarcd.frames.native import Protocol
 
 __all__ = ["PROTO", "STALL_S", "TOLERANT_DRIVE", "Spy", "daemon", "daemon_config", "drive",
-           "drives", "loaded_bound", "new_channel", "settled_rms"]
+           "drives", "loaded_bound", "new_channel", "settled_rms", "settled_rows"]
 
 PROTO = Protocol()
 
@@ -43,19 +43,36 @@ class Spy:
         return out
 
 
-def settled_rms(cols: dict[str, np.ndarray], period: float, since: float,
-                settle: float = 0.05) -> tuple[float, float]:
-    """RMS of e over the rows from ``since`` on that lie ``settle`` s or more after any stall
-    (skipped slots and missed cycles leave no row; one lone held cycle barely moves e, the
-    drop tests show, so a stall is two or more), and the share of the window those rows
-    cover. A threaded run on a busy machine stalls now and then; this judges the law on what
-    the loop actually executed."""
-    t, e = cols["t"], cols["e"]
-    gap_end = np.full(len(t), -np.inf)
+# How long a stall disturbs the tracking after it, per slot it skipped. On the simulated
+# timeline (tests/simrig.py), with two axes at 250 Hz held for 19 slots (76 ms) at 1.5-1.95 s,
+# axis 1's RMS over [2, 4] s was still 1.4-5.7x its unstalled run on the rows 0.5 s after the
+# stall, and 1.7-2.4x 1.0 s after one of 10-19 slots at 1.8 s (the adaptation takes the held
+# motor's error in and unlearns it over seconds), while 5 slots at 1.8-2.5 s left 0.8-1.4x.
+AFTERMATH_PER_SLOT_S = 0.1
+
+
+def settled_rows(t: np.ndarray, period: float, since: float, settle: float = 0.05) -> np.ndarray:
+    """The rows from ``since`` on that lie clear of every stall: ``settle`` s after a short one
+    (skipped slots and missed cycles leave no row; one lone held cycle barely moves e, the drop
+    tests show, so a stall is a gap of two periods or more), AFTERMATH_PER_SLOT_S per slot
+    after a longer one if that is more; and not the row just before a gap, the cycle that ran
+    late into it (stamped at its slot, carrying the stall's error)."""
+    clear_from = np.full(len(t), -np.inf)
     gaps = np.flatnonzero(np.diff(t) > 2.5 * period) + 1
     for g in gaps:
-        gap_end[g:] = t[g]
-    keep = (t >= since) & (t - gap_end >= settle)
+        slots = int(np.rint((t[g] - t[g - 1]) / period)) - 1
+        clear_from[g - 1:] = np.maximum(clear_from[g - 1:],
+                                        t[g] + max(settle, AFTERMATH_PER_SLOT_S * slots))
+    return (t >= since) & (t >= clear_from - 1e-9)  # rows on the period grid: to the ns
+
+
+def settled_rms(cols: dict[str, np.ndarray], period: float, since: float,
+                settle: float = 0.05) -> tuple[float, float]:
+    """RMS of e over ``settled_rows``, and the share of the window from ``since`` they cover.
+    A threaded run on a busy machine stalls now and then; this judges the law on what the
+    loop actually executed."""
+    t, e = cols["t"], cols["e"]
+    keep = settled_rows(t, period, since, settle)
     window = int(np.rint((t[-1] - since) / period)) + 1 if len(t) else 0
     if not keep.any():
         return float("nan"), 0.0

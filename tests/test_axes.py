@@ -9,6 +9,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from bench.cpus import on_cpu
@@ -29,7 +30,6 @@ from sarcd.link.base import receive_ids
 from sarcd.plant.motor import MotorParams
 from sarcd.plant.plant import PlantParams
 from sarcd.rehearsal import sim
-from sarcd.results.metrics import summary as record_summary
 from sarcd.schema import ConfigError
 from tests.harness import (
     Spy,
@@ -40,6 +40,7 @@ from tests.harness import (
     new_channel,
     overran_share,
     settled_rms,
+    settled_rows,
     tracking_judged,
 )
 
@@ -162,11 +163,15 @@ def test_emulator_nodes_take_their_own_sections(tmp_path: Path) -> None:
     assert [d.bus.node_id for d in drives_of(cfg)] == [2]
 
 
-def sim_rms_half(traj: trajectory.TrajectorySpec, plant: PlantParams) -> float:
+def sim_rms_at(traj: trajectory.TrajectorySpec, plant: PlantParams, t: np.ndarray) -> float:
+    """RMS of sarc-sim's e at the instants ``t`` (multiples of the period from the enable, as
+    the daemon's rows are): a window with stalls cut out against the same rows unstalled."""
     scn = replace(sim.load_scenario("paper"), trajectory=traj, plant=plant, duration=DURATION,
                   control_rate_hz=RATE)
-    res = sim.run(scn)
-    return record_summary(res["columns"], res["period"])["rms_error_half"]
+    cols = sim.run(scn)["columns"]
+    k = np.rint(t * RATE).astype(int)
+    assert np.allclose(cols["t"][k], t, atol=1e-9), "rows off the simulator's grid"
+    return float(np.sqrt(np.mean(cols["e"][k] ** 2)))
 
 
 def test_two_axes_each_track_like_their_own_simulator_run() -> None:
@@ -183,15 +188,17 @@ def test_two_axes_each_track_like_their_own_simulator_run() -> None:
     assert rc == 0 and s["faults"] == {} and s["state"] == "Stopped"
     assert [n.counts["sync"] for n in nodes] == [nodes[0].counts["sync"]] * 2  # one Sync, both
     a1, a2 = s["axes"]["1"], s["axes"]["2"]
-    ref1 = sim_rms_half(trajectory.PAPER, PlantParams())
-    ref2 = sim_rms_half(SINE, LIGHT)
     # Three threads under one GIL on a shared 2-core VM stall now and then: judged on the rows
-    # of [T/2, T] clear of any stall (tests/harness.settled_rms) when enough are left. An axis
-    # driven with another's reference or motor is off by 0.1 rad and more.
+    # of [T/2, T] clear of any stall and its aftermath (tests/harness.settled_rows) when enough
+    # are left, against sarc-sim's error on the same rows. An axis driven with another's
+    # reference or motor is off by 0.1 rad and more.
     # A run that overran LOADED of its slots or more is held to 4x (tests/harness.py).
-    for node, ref in ((1, ref1), (2, ref2)):
-        rms, share = settled_rms(d.axis(node).recorder.columns(), 1 / RATE, since=DURATION / 2)
+    for node, traj, plant in ((1, trajectory.PAPER, PlantParams()), (2, SINE, LIGHT)):
+        cols = d.axis(node).recorder.columns()
+        rms, share = settled_rms(cols, 1 / RATE, since=DURATION / 2)
         if tracking_judged(share, s):
+            rows = cols["t"][settled_rows(cols["t"], 1 / RATE, since=DURATION / 2)]
+            ref = sim_rms_at(traj, plant, rows)
             assert rms <= loaded_bound(2 * ref, s), (node, rms, ref, share, overran_share(s))
     # Each axis adapted to its own motor: J^ near its plant's J.
     assert a1["final_estimates"]["J_hat"] == pytest.approx(2.0, rel=0.2)
@@ -252,3 +259,19 @@ def test_emulator_json_says_which_realtime_settings_took(
         assert os.sched_getaffinity(0) == {cpu}
     assert rc == 0
     assert json.loads(capsys.readouterr().out)["realtime"] == {"cpus": str(cpu)}
+
+
+def test_the_judge_leaves_out_a_stall_the_cycle_late_into_it_and_its_aftermath() -> None:
+    period = 0.004
+    t = np.round(np.concatenate([np.arange(0, 251) * period,  # 0 .. 1.0 s
+                                 np.arange(270, 501) * period,  # 19 slots skipped at 1.0 s
+                                 np.arange(503, 1001) * period]), 9)  # 2 skipped at 2.004 s
+    keep = settled_rows(t, period, since=0.5)
+    kept = set(np.round(t[keep], 9))
+    assert 0.996 in kept and 1.0 not in kept  # the cycle that ran late into the stall
+    # 19 slots: 1.9 s of aftermath from the first row after the stall, 1.08 s.
+    assert round(1.08 + 1.9 - period, 9) not in kept and round(1.08 + 1.9, 9) in kept
+    assert 2.0 not in kept  # the row before the short stall
+    assert 0.5 in kept and 0.496 not in kept  # from ``since`` on
+    rms, share = settled_rms({"t": t, "e": np.where(keep, 1e-3, 1.0)}, period, since=0.5)
+    assert rms == pytest.approx(1e-3) and share == pytest.approx(keep.sum() / 876)

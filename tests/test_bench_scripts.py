@@ -90,3 +90,42 @@ def test_junk_flood_without_the_tools_for_vcan_goes_on_to_udp(
     monkeypatch.setattr(junk_flood.subprocess, "run", missing)
     junk_flood.bring_up_vcan()
     assert ran == [["modprobe", "vcan"]]  # the first step failed: nothing more tried
+
+
+def test_cold_ops_times_each_operation_and_writes_its_json(tmp_path: Path) -> None:
+    out = tmp_path / "cold.json"
+    p = subprocess.run([sys.executable, str(ROOT / "bench" / "cold_ops.py"), "--period",
+                        "0.0002", "--samples", "60", "--json", str(out)], cwd=tmp_path,
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    ops = json.loads(out.read_text())["ops"]
+    assert set(ops) == {"empty", "numpy_bin_increment", "list_bin_increment", "Histogram.add",
+                        "Recorder.add"}
+    assert all(f["samples"] == 12 for f in ops.values())  # 60 samples, round robin over 5
+    # The timer pair is a cost, not a figure net of itself.
+    assert ops["empty"]["cold_us"] > 0 and ops["empty"]["warm_us"] > 0
+    bad = subprocess.run([sys.executable, str(ROOT / "bench" / "cold_ops.py"), "--samples", "3"],
+                         cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "--samples" in bad.stderr
+
+
+def test_axes_splits_cpu_into_fixed_and_per_axis_and_bounds_a_zero_floor() -> None:
+    from bench import axes
+
+    def row(n: int, rate: float, cpu: float, place: str = "none") -> dict:
+        return {"axes": n, "rate_hz": rate, "cpu_us_per_cycle": cpu, "placement": place}
+
+    cases = {"1x500": row(1, 500.0, 250.0), "2x500": row(2, 500.0, 300.0),
+             "4x500": row(4, 500.0, 400.0), "1x1000": row(1, 1000.0, 190.0),
+             "2x1000": row(2, 1000.0, 230.0), "4x1000": {"refused": "bus load"},
+             "1x2000": row(1, 2000.0, 240.0), "2x500-split": row(2, 500.0, 330.0, "split")}
+    split = axes.cpu_split(cases)
+    assert set(split) == {"500 Hz none", "1000 Hz none"}  # 2 kHz and split: one count each
+    assert split["500 Hz none"]["cpu_us_per_added_axis"] == pytest.approx(50.0)
+    assert split["500 Hz none"]["cpu_us_per_cycle_fixed"] == pytest.approx(200.0)
+    assert split["1000 Hz none"]["cpu_us_per_added_axis"] == pytest.approx(40.0)
+    assert split["1000 Hz none"]["cases"] == 2
+    # A floor with late wake-ups is itself; none of 5,000 late bounds it by 3/5,000.
+    assert axes.floor_bound_pct({"late_pct": 0.2, "over_period": 10, "cycles": 5000}) == 0.2
+    assert axes.floor_bound_pct({"late_pct": 0.0, "over_period": 0, "cycles": 5000}) == \
+        pytest.approx(0.06)

@@ -64,6 +64,12 @@ def test_bounded_recorder_keeps_the_newest_rows_in_order() -> None:
     cols = rec.columns()
     assert len(rec) == 5 and list(cols["t"]) == [7.0, 8.0, 9.0, 10.0, 11.0]
     assert list(cols["omega_abs"]) == list(cols["t"])
+    # Each value lands in its own column, in the row it came with, across the ring's wrap.
+    for k in range(12, 19):
+        rec.add(tuple(100.0 * k + j for j in range(len(COLUMNS))))
+    cols = rec.columns()
+    for j, c in enumerate(COLUMNS):
+        assert list(cols[c]) == [100.0 * k + j for k in range(14, 19)], c
     unbounded = Recorder()
     for k in range(12):
         unbounded.add((float(k),) * len(COLUMNS))

@@ -18,10 +18,14 @@ import numpy as np
 
 
 class Histogram:
-    """Fixed 1 us bins up to ``limit_us``: percentiles in constant memory for any run length."""
+    """Fixed 1 us bins up to ``limit_us``: percentiles in constant memory for any run length.
+
+    The bins are a list, not a numpy array: ``add`` runs several times a cycle, each time
+    after the CPU has idled, and there a numpy scalar increment costs several times a list's
+    (``python bench/cold_ops.py``)."""
 
     def __init__(self, limit_us: int = 50_000) -> None:
-        self.bins = np.zeros(limit_us + 1, dtype=np.int64)
+        self.bins = [0] * (limit_us + 1)
         self.limit = limit_us
         self.count = 0
         self.max = 0.0

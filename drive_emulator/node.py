@@ -3,7 +3,9 @@
 Like a real drive it keeps itself safe: a disabled state that ignores set-points, a command
 watchdog whose fault is latched until the controller disables and re-enables, and a heartbeat.
 The plant is advanced to the wall-clock "now" before every frame is handled, so it runs in real
-time at its own rate whatever the bus does.
+time at its own rate whatever the bus does; and once a cycle, shortly before the next Sync is
+due, so that the Sync finds it nearly there and its answer is not held up by integrating a
+whole period of plant steps (a real drive's physics needs no catching up).
 """
 
 from __future__ import annotations
@@ -30,6 +32,11 @@ DISABLED, ENABLED, FAULT = DriveState.Disabled, DriveState.Enabled, DriveState.F
 FAULT_NONE, FAULT_TIMEOUT, FAULT_OVERCURRENT, FAULT_ENCODER = (
     DriveFault.NoFault, DriveFault.CommandTimeout, DriveFault.OverCurrent, DriveFault.EncoderError)
 SYNC_EVERY_NODE = 0  # the node field of the one Sync that serves every drive
+# The plant is run ahead to this share of the Sync interval after a Sync, so that the next
+# one, if it comes on time, finds at most the rest of it to integrate; a Sync that comes
+# early is answered as before. Sync intervals over MAX_SYNC_INTERVAL_S are not anticipated.
+PRE_ADVANCE_AT = 0.75
+MAX_SYNC_INTERVAL_S = 0.1
 
 
 def receive_ids(proto: Protocol, nodes: Sequence[int]) -> list[int]:
@@ -64,11 +71,22 @@ class DriveNode:
         self._fb = self.proto["DriveFeedback"]
         self._vmax = self._fb.by_name["Velocity"].maximum  # what the frame can carry
         self._status = self.proto["DriveStatus"]
+        self._last_sync: float | None = None
+        self._sync_interval: float | None = None
 
     # -- time -----------------------------------------------------------------------------
     def advance_to(self, now: float) -> None:
         """Run the plant up to ``now`` under the current held since the last frame."""
         self.plant_clock.advance_to(now, self.output_current)
+
+    def pre_advance_at(self, now: float) -> float | None:
+        """When the loop should wake (and ``tick``) to run the plant ahead of the next Sync:
+        PRE_ADVANCE_AT of the last Sync interval after the last Sync; None once that is past,
+        or with no interval to go by."""
+        if self._sync_interval is None or self._last_sync is None:
+            return None
+        t = self._last_sync + PRE_ADVANCE_AT * self._sync_interval
+        return t if t > now else None
 
     def output_current(self) -> float:
         return self.setpoint if self.state == ENABLED else 0.0
@@ -87,6 +105,11 @@ class DriveNode:
         if name == "Sync":
             self.counts["sync"] += 1
             self.send_feedback(int(values["Counter"]), now)
+            if self._last_sync is not None:
+                interval = now - self._last_sync
+                self._sync_interval = interval if 0.0 < interval <= MAX_SYNC_INTERVAL_S \
+                    else None
+            self._last_sync = now
         elif name == "CurrentCommand":
             self.counts["command"] += 1
             self.on_command(values, now)
@@ -204,8 +227,10 @@ class DriveNode:
         start = self.clock()
         poll = min(0.005, 0.5 * self.cfg.drive.watchdog_ms * 1e-3)
         while not should_stop():
-            wait = poll if not self.pending else max(0.0, min(poll, self.pending[0][0] -
-                                                               self.clock()))
+            now = self.clock()
+            due = [t for t in (self.pending[0][0] if self.pending else None,
+                               self.pre_advance_at(now)) if t is not None]
+            wait = poll if not due else max(0.0, min(poll, min(due) - now))
             msg = self.bus.recv(timeout=wait)
             # Everything already queued is handled before the watchdog looks: if this process
             # was the one preempted, the commands did arrive in time, as on a real drive.

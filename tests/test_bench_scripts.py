@@ -16,6 +16,7 @@ from pathlib import Path
 import pytest
 
 from bench import junk_flood, wakeup
+from sarcd.rehearsal import rig
 
 ROOT = Path(__file__).resolve().parent.parent
 SCRIPTS = sorted(p for p in (ROOT / "bench").glob("*.py") if "__main__" in p.read_text())
@@ -129,3 +130,24 @@ def test_axes_splits_cpu_into_fixed_and_per_axis_and_bounds_a_zero_floor() -> No
     assert axes.floor_bound_pct({"late_pct": 0.2, "over_period": 10, "cycles": 5000}) == 0.2
     assert axes.floor_bound_pct({"late_pct": 0.0, "over_period": 0, "cycles": 5000}) == \
         pytest.approx(0.06)
+
+
+@pytest.mark.netns
+@pytest.mark.skipif(not rig.can_netns(), reason="needs root and unshare for a private network "
+                    "namespace")
+def test_answer_time_times_the_emulator_and_the_bare_peer(tmp_path: Path) -> None:
+    out = tmp_path / "answer.json"
+    p = subprocess.run([sys.executable, str(ROOT / "bench" / "answer_time.py"), "--axes", "2",
+                        "--rate", "200", "--seconds", "1", "--json", str(out)], cwd=tmp_path,
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    r = json.loads(out.read_text())
+    assert r["axes"] == 2 and r["rate_hz"] == 200.0
+    for who in ("emulator", "bare_peer"):
+        f = r[who]
+        assert f["cycles"] > 0 and f["missed"] < f["cycles"], (who, f)  # some cycles answered
+        # Both answers of a cycle inside its 0.6-period window, the first no later than the last.
+        assert 0 < f["first_us"]["p50"] <= f["last_us"]["p50"] <= f["last_us"]["p99"] <= 3000
+    bad = subprocess.run([sys.executable, str(ROOT / "bench" / "answer_time.py"), "--axes", "0"],
+                         cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "--axes" in bad.stderr

@@ -18,7 +18,10 @@ from other work; ``shared`` puts both on CPU 1, so that the emulator's answer (a
 wake-up on it) needs no other CPU woken. Several placements run each case once per
 placement, one after the other; before its floor, every run records bench/wakeup.py's
 process round trip on one CPU and across two. The floor runs on sarcd's CPU (unpinned for
-``none``) with the emulator not running.
+``none``) with the emulator not running. Where none of the floor's wake-ups was late, the
+ratio to it is given as a lower bound (to 3/n, the rule of three). At the end, per rate
+with several axis counts, sarcd's CPU per cycle is split into a fixed part and a part per
+added axis.
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import yaml
 
 HERE = Path(__file__).resolve().parent
@@ -110,6 +114,32 @@ def run_case(bus: rig.Bus, n_axes: int, rate: float, duration: float, sarcd_args
     return row
 
 
+def floor_bound_pct(floor: dict) -> float:
+    """The floor's late-wake-up rate, or when none of its wake-ups was late, the rate that
+    would show none in as many wake-ups 95 % of the time (3/n, the rule of three): a ratio to
+    that is a lower bound of the ratio to the floor, where the floor itself gives none."""
+    return floor["late_pct"] if floor["over_period"] else 300.0 / floor["cycles"]
+
+
+def cpu_split(cases: dict[str, dict]) -> dict[str, dict[str, float]]:
+    """Per rate and placement run with two or more axis counts, sarcd's CPU per cycle as a
+    fixed part and a part per added axis (least squares over those cases), keyed "R Hz P"."""
+    groups: dict[tuple[float, str], list[tuple[int, float]]] = {}
+    for row in cases.values():
+        if "refused" not in row:
+            groups.setdefault((row["rate_hz"], row["placement"]), []).append(
+                (row["axes"], row["cpu_us_per_cycle"]))
+    out = {}
+    for (rate, place), points in sorted(groups.items()):
+        if len({n for n, _ in points}) < 2:
+            continue
+        per_axis, fixed = np.polyfit([n for n, _ in points], [c for _, c in points], 1)
+        out[f"{rate:g} Hz {place}"] = {"cpu_us_per_added_axis": float(per_axis),
+                                       "cpu_us_per_cycle_fixed": float(fixed),
+                                       "cases": len(points)}
+    return out
+
+
 # sarcd's CPU and the emulator's; "none" leaves both to the scheduler.
 PLACEMENTS: dict[str, tuple[int, int] | None] = {"none": None, "split": (1, 0), "shared": (1, 1)}
 
@@ -177,14 +207,18 @@ def main() -> int:
         row = run_case(bus, n_axes, rate, args.duration, sarcd_args, emu_args,
                        HERE / "results" / f"axes-{name}", args.timer_slack_ns)
         floor = f["late_pct"]
-        row.update(placement=place, bus_load_pct=load, floor=f, wakeup=w,
-                   overrun_ratio_to_floor=row["overrun_pct"] / floor if floor else None)
+        row.update(axes=n_axes, rate_hz=rate, placement=place, bus_load_pct=load, floor=f,
+                   wakeup=w,
+                   overrun_ratio_to_floor=row["overrun_pct"] / floor if floor else None,
+                   overrun_ratio_to_floor_bound=row["overrun_pct"] / floor_bound_pct(f))
         # The same frames with no sarcd and no drive code: the transport's share.
         bare = row["bare_cycle"] = bare_cycle(bus, n_axes, rate, min(5.0, args.duration), cpus)
         row["cpu_us_per_axis_per_cycle_net"] = \
             (row["cpu_us_per_cycle"] - bare["cpu_us_per_cycle"]) / n_axes
         print(f"{n_axes} axes at {rate:g} Hz ({place}): overruns {row['overrun_pct']:.2f} % "
-              f"(floor {floor:.2f} %, x{row['overrun_ratio_to_floor'] or float('nan'):.1f}),"
+              f"(floor {floor:.2f} %, " + (f"x{row['overrun_ratio_to_floor']:.1f}" if floor
+                                            else f"x>={row['overrun_ratio_to_floor_bound']:.1f}")
+              + "),"
               f" latency p99 {row['latency_us']['p99']:.0f} us, sarcd CPU "
               f"{row['cpu_us_per_axis_per_cycle']:.0f} us/axis/cycle "
               f"({row['cpu_us_per_axis_per_cycle_net']:.0f} net of the bare loop's "
@@ -195,6 +229,11 @@ def main() -> int:
               + f", faults {row['faults'] or 'none'}")
         result["cases"][name] = row
     progress.close()
+    result["cpu_split"] = cpu_split(result["cases"])
+    for rate, split in result["cpu_split"].items():
+        print(f"sarcd CPU at {rate}: {split['cpu_us_per_cycle_fixed']:.0f} us per cycle "
+              f"fixed + {split['cpu_us_per_added_axis']:.0f} us per added axis "
+              f"({split['cases']} cases)")
     Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
     return 0
 

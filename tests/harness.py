@@ -18,8 +18,9 @@ from bench.inprocess import (
 )
 from sarcd.frames.native import Protocol
 
-__all__ = ["PROTO", "STALL_S", "TOLERANT_DRIVE", "Spy", "daemon", "daemon_config", "drive",
-           "drives", "loaded_bound", "new_channel", "settled_rms", "settled_rows"]
+__all__ = ["ADAPTIVE_AFTERMATH", "PROTO", "STALL_S", "TOLERANT_DRIVE", "Spy", "daemon",
+           "daemon_config", "drive", "drives", "loaded_bound", "new_channel", "settled_rms",
+           "settled_rows"]
 
 PROTO = Protocol()
 
@@ -43,36 +44,39 @@ class Spy:
         return out
 
 
-# How long a stall disturbs the tracking after it, per slot it skipped. On the simulated
-# timeline (tests/simrig.py), with two axes at 250 Hz held for 19 slots (76 ms) at 1.5-1.95 s,
-# axis 1's RMS over [2, 4] s was still 1.4-5.7x its unstalled run on the rows 0.5 s after the
-# stall, and 1.7-2.4x 1.0 s after one of 10-19 slots at 1.8 s (the adaptation takes the held
-# motor's error in and unlearns it over seconds), while 5 slots at 1.8-2.5 s left 0.8-1.4x.
-AFTERMATH_PER_SLOT_S = 0.1
+# How long a stall disturbs the adaptive law's tracking after it, per second the motor ran on a
+# held command: the ``aftermath`` a caller may ask of ``settled_rows`` (tests/test_axes.py
+# does). On the simulated timeline (tests/simrig.py), two axes at 250 Hz held for 76 ms (19
+# slots) at 1.5-1.95 s left axis 1's RMS over [2, 4] s 1.4-5.7x its unstalled run on the rows
+# 0.5 s after the stall, and 1.7-2.4x 1.0 s after a 40-76 ms one at 1.8 s (the adaptation takes
+# the held motor's error in and unlearns it over seconds); 20 ms at 1.8-2.5 s left 0.8-1.4x.
+# 25 s per second held: 1.9 s after 76 ms, 0.5 s after 20 ms.
+ADAPTIVE_AFTERMATH = 25.0
 
 
-def settled_rows(t: np.ndarray, period: float, since: float, settle: float = 0.05) -> np.ndarray:
-    """The rows from ``since`` on that lie clear of every stall: ``settle`` s after a short one
-    (skipped slots and missed cycles leave no row; one lone held cycle barely moves e, the drop
-    tests show, so a stall is a gap of two periods or more), AFTERMATH_PER_SLOT_S per slot
-    after a longer one if that is more; and not the row just before a gap, the cycle that ran
-    late into it (stamped at its slot, carrying the stall's error)."""
+def settled_rows(t: np.ndarray, period: float, since: float, settle: float = 0.05,
+                 aftermath: float = 0.0) -> np.ndarray:
+    """The rows from ``since`` on that lie clear of every stall: ``settle`` s after one, or
+    ``aftermath`` s per second of the gap if that is more (skipped slots and missed cycles
+    leave no row; one lone held cycle barely moves e, the drop tests show, so a stall is a gap
+    of two periods or more); and not the row just before a gap, the cycle that ran late into
+    it (stamped at its slot, carrying the stall's error)."""
     clear_from = np.full(len(t), -np.inf)
     gaps = np.flatnonzero(np.diff(t) > 2.5 * period) + 1
     for g in gaps:
-        slots = int(np.rint((t[g] - t[g - 1]) / period)) - 1
+        held = t[g] - t[g - 1] - period
         clear_from[g - 1:] = np.maximum(clear_from[g - 1:],
-                                        t[g] + max(settle, AFTERMATH_PER_SLOT_S * slots))
+                                        t[g] + max(settle, aftermath * held))
     return (t >= since) & (t >= clear_from - 1e-9)  # rows on the period grid: to the ns
 
 
 def settled_rms(cols: dict[str, np.ndarray], period: float, since: float,
-                settle: float = 0.05) -> tuple[float, float]:
+                settle: float = 0.05, aftermath: float = 0.0) -> tuple[float, float]:
     """RMS of e over ``settled_rows``, and the share of the window from ``since`` they cover.
     A threaded run on a busy machine stalls now and then; this judges the law on what the
     loop actually executed."""
     t, e = cols["t"], cols["e"]
-    keep = settled_rows(t, period, since, settle)
+    keep = settled_rows(t, period, since, settle, aftermath)
     window = int(np.rint((t[-1] - since) / period)) + 1 if len(t) else 0
     if not keep.any():
         return float("nan"), 0.0

@@ -32,6 +32,7 @@ from sarcd.plant.plant import PlantParams
 from sarcd.rehearsal import sim
 from sarcd.schema import ConfigError
 from tests.harness import (
+    ADAPTIVE_AFTERMATH,
     Spy,
     daemon,
     daemon_config,
@@ -163,15 +164,20 @@ def test_emulator_nodes_take_their_own_sections(tmp_path: Path) -> None:
     assert [d.bus.node_id for d in drives_of(cfg)] == [2]
 
 
-def sim_rms_at(traj: trajectory.TrajectorySpec, plant: PlantParams, t: np.ndarray) -> float:
-    """RMS of sarc-sim's e at the instants ``t`` (multiples of the period from the enable, as
-    the daemon's rows are): a window with stalls cut out against the same rows unstalled."""
-    scn = replace(sim.load_scenario("paper"), trajectory=traj, plant=plant, duration=DURATION,
-                  control_rate_hz=RATE)
-    cols = sim.run(scn)["columns"]
+def sim_columns(traj: trajectory.TrajectorySpec, plant: PlantParams) -> dict[str, np.ndarray]:
+    """sarc-sim's rows for this axis, a few periods past DURATION: the daemon's last cycle may
+    end a skipped slot late."""
+    scn = replace(sim.load_scenario("paper"), trajectory=traj, plant=plant,
+                  duration=DURATION + 10 / RATE, control_rate_hz=RATE)
+    return sim.run(scn)["columns"]
+
+
+def at_rows(sim_cols: dict[str, np.ndarray], t: np.ndarray) -> np.ndarray:
+    """The simulator's row index of each daemon row (multiples of the period from the enable,
+    as sarcd.daemon.core stamps them)."""
     k = np.rint(t * RATE).astype(int)
-    assert np.allclose(cols["t"][k], t, atol=1e-9), "rows off the simulator's grid"
-    return float(np.sqrt(np.mean(cols["e"][k] ** 2)))
+    assert np.allclose(sim_cols["t"][k], t, atol=1e-9), "rows off the simulator's grid"
+    return k
 
 
 def test_two_axes_each_track_like_their_own_simulator_run() -> None:
@@ -188,17 +194,23 @@ def test_two_axes_each_track_like_their_own_simulator_run() -> None:
     assert rc == 0 and s["faults"] == {} and s["state"] == "Stopped"
     assert [n.counts["sync"] for n in nodes] == [nodes[0].counts["sync"]] * 2  # one Sync, both
     a1, a2 = s["axes"]["1"], s["axes"]["2"]
-    # Three threads under one GIL on a shared 2-core VM stall now and then: judged on the rows
-    # of [T/2, T] clear of any stall and its aftermath (tests/harness.settled_rows) when enough
-    # are left, against sarc-sim's error on the same rows. An axis driven with another's
-    # reference or motor is off by 0.1 rad and more.
-    # A run that overran LOADED of its slots or more is held to 4x (tests/harness.py).
     for node, traj, plant in ((1, trajectory.PAPER, PlantParams()), (2, SINE, LIGHT)):
         cols = d.axis(node).recorder.columns()
-        rms, share = settled_rms(cols, 1 / RATE, since=DURATION / 2)
+        ref_cols = sim_columns(traj, plant)
+        # Each axis followed its own reference, on every row, stalls or not.
+        k = at_rows(ref_cols, cols["t"])
+        assert np.allclose(cols["qd"], ref_cols["qd"][k], rtol=0, atol=1e-12), node
+        # Three threads under one GIL on a shared 2-core VM stall now and then: the tracking is
+        # judged on the rows of [T/2, T] clear of any stall and its aftermath
+        # (tests/harness.settled_rows) when enough are left, against sarc-sim's error on the
+        # same rows. An axis driven with another's motor is off by 0.1 rad and more.
+        # A run that overran LOADED of its slots or more is held to 4x (tests/harness.py).
+        rms, share = settled_rms(cols, 1 / RATE, since=DURATION / 2,
+                                 aftermath=ADAPTIVE_AFTERMATH)
         if tracking_judged(share, s):
-            rows = cols["t"][settled_rows(cols["t"], 1 / RATE, since=DURATION / 2)]
-            ref = sim_rms_at(traj, plant, rows)
+            rows = settled_rows(cols["t"], 1 / RATE, since=DURATION / 2,
+                                aftermath=ADAPTIVE_AFTERMATH)
+            ref = float(np.sqrt(np.mean(ref_cols["e"][at_rows(ref_cols, cols["t"][rows])] ** 2)))
             assert rms <= loaded_bound(2 * ref, s), (node, rms, ref, share, overran_share(s))
     # Each axis adapted to its own motor: J^ near its plant's J.
     assert a1["final_estimates"]["J_hat"] == pytest.approx(2.0, rel=0.2)
@@ -264,14 +276,20 @@ def test_emulator_json_says_which_realtime_settings_took(
 def test_the_judge_leaves_out_a_stall_the_cycle_late_into_it_and_its_aftermath() -> None:
     period = 0.004
     t = np.round(np.concatenate([np.arange(0, 251) * period,  # 0 .. 1.0 s
-                                 np.arange(270, 501) * period,  # 19 slots skipped at 1.0 s
-                                 np.arange(503, 1001) * period]), 9)  # 2 skipped at 2.004 s
-    keep = settled_rows(t, period, since=0.5)
+                                 np.arange(270, 876) * period,  # 19 slots skipped at 1.0 s
+                                 np.arange(878, 1001) * period]), 9)  # 1 held: 2 skipped
+    keep = settled_rows(t, period, since=0.5, aftermath=ADAPTIVE_AFTERMATH)
     kept = set(np.round(t[keep], 9))
     assert 0.996 in kept and 1.0 not in kept  # the cycle that ran late into the stall
-    # 19 slots: 1.9 s of aftermath from the first row after the stall, 1.08 s.
+    # 76 ms held: 1.9 s of aftermath from the first row after the stall, 1.08 s.
     assert round(1.08 + 1.9 - period, 9) not in kept and round(1.08 + 1.9, 9) in kept
-    assert 2.0 not in kept  # the row before the short stall
+    # The short stall after it: its late row out, then settle (0.05 s) over 25 x 8 ms (0.2 s).
+    assert 3.496 in kept and 3.5 not in kept
+    assert round(3.512 + 0.2 - period, 9) not in kept and round(3.512 + 0.2, 9) in kept
     assert 0.5 in kept and 0.496 not in kept  # from ``since`` on
-    rms, share = settled_rms({"t": t, "e": np.where(keep, 1e-3, 1.0)}, period, since=0.5)
+    # Without an aftermath, settle alone: 0.05 s after each.
+    plain = set(np.round(t[settled_rows(t, period, since=0.5)], 9))
+    assert 1.0 not in plain and 1.128 not in plain and 1.132 in plain and 3.564 in plain
+    rms, share = settled_rms({"t": t, "e": np.where(keep, 1e-3, 1.0)}, period, since=0.5,
+                             aftermath=ADAPTIVE_AFTERMATH)
     assert rms == pytest.approx(1e-3) and share == pytest.approx(keep.sum() / 876)

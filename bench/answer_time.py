@@ -9,7 +9,10 @@ every node. Against ``drive-emulator --nodes 1..N`` (its answer: the wake-up, th
 to the Sync, the frames) and then, in the same run, against bench/transport.py's peer, which
 answers each Sync with N frames and no drive code: the transport's own round trip, the floor
 under the emulator's. Reported in microseconds: the first and the last answer of a cycle,
-p50/p90/p99, and the cycles that missed one (window: 0.6 of the period, sarcd's default).
+p50/p90/p99, and the cycles that missed one (window: 0.6 of the period, sarcd's default; as
+in sarcd, an answer already waiting when it closes still counts). Anything waiting before a
+Sync is read and dropped first, so that a late answer never counts as the next cycle's. The
+JSON names the tree whose emulator ran (each peer starts from this script's tree).
 """
 
 from __future__ import annotations
@@ -39,6 +42,7 @@ from sarcd.rehearsal import rig  # noqa: E402
 
 LOOP_CPU, PEER_CPU = 1, 0
 START_S = 60.0  # the first answer, Python start-up included (tens of seconds in the guest)
+TREE = HERE.parent
 
 
 def percentiles(us: list[float]) -> dict[str, float]:
@@ -48,14 +52,17 @@ def percentiles(us: list[float]) -> dict[str, float]:
     return {f"p{p}": round(float(np.percentile(a, p)), 1) for p in (50, 90, 99)}
 
 
-def answers(bus: can.BusABC, sync: Callable[[int], can.Message], is_answer: Callable[
-        [can.Message, int], bool], n: int, rate: float, seconds: float,
-        disable: list[can.Message]) -> dict:
+def answers(bus: can.BusABC, peer: subprocess.Popen, sync: Callable[[int], can.Message],
+            is_answer: Callable[[can.Message, int], bool], n: int, rate: float, seconds: float,
+            disable: list[can.Message]) -> dict:
     """Sync, the N answers timed from the send, the disables; cycle after cycle."""
     period = 1.0 / rate
     window = LoopConfig().feedback_window * period
     started = time.monotonic()
     while True:  # until the peer answers: it may still be starting
+        if peer.poll() is not None:
+            raise RuntimeError(f"bench/answer_time.py: the peer exited ({peer.returncode}) "
+                               "before it answered")
         if time.monotonic() - started > START_S:
             raise RuntimeError(f"bench/answer_time.py: no answer in {START_S:g} s")
         bus.send(sync(0))
@@ -72,6 +79,8 @@ def answers(bus: can.BusABC, sync: Callable[[int], can.Message], is_answer: Call
     cycles = 0
     while sched.due() - sched.t0 < seconds:
         sched.wait()
+        while bus.recv(timeout=0.0) is not None:  # last cycle's late answers: not this one's
+            pass
         counter = cycles & 0xFF
         t0 = time.monotonic()
         bus.send(sync(counter))
@@ -97,10 +106,19 @@ def answers(bus: can.BusABC, sync: Callable[[int], can.Message], is_answer: Call
 
 def peer_env(prio: int | None) -> Callable[[], None]:
     def place() -> None:
-        os.sched_setaffinity(0, {PEER_CPU})
+        if PEER_CPU in os.sched_getaffinity(0):
+            os.sched_setaffinity(0, {PEER_CPU})
         if prio is not None:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
     return place
+
+
+def stop(p: subprocess.Popen) -> None:
+    try:
+        p.wait(timeout=30)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        p.wait()
 
 
 def against_emulator(bus: rig.Bus, n: int, rate: float, seconds: float,
@@ -111,39 +129,46 @@ def against_emulator(bus: rig.Bus, n: int, rate: float, seconds: float,
     fb_ids = {fb.frame_id(k) for k in nodes}
     emu = subprocess.Popen([*rig.tool("drive-emulator"), "--interface", bus.interface,
                             "--iface", bus.channel, "--nodes", ",".join(map(str, nodes))],
-                           stderr=subprocess.DEVNULL, preexec_fn=peer_env(prio))
-    b = open_bus(BusConfig(interface=bus.interface, channel=bus.channel), sorted(fb_ids))
+                           cwd=TREE, stderr=subprocess.DEVNULL, preexec_fn=peer_env(prio))
     syncs = [can.Message(arbitration_id=proto["Sync"].frame_id(0), is_extended_id=False,
                          data=proto["Sync"].encode({"Counter": c})) for c in range(256)]
     off = proto["CurrentCommand"].encode({"Current": 0.0, "Counter": 0, "Enable": 0})
     disable = [can.Message(arbitration_id=proto["CurrentCommand"].frame_id(k), data=off,
                            is_extended_id=False) for k in nodes]
+    b = None
     try:
-        return answers(b, syncs.__getitem__,
+        b = open_bus(BusConfig(interface=bus.interface, channel=bus.channel), sorted(fb_ids))
+        return answers(b, emu, syncs.__getitem__,
                        lambda m, c: m.arbitration_id in fb_ids and
                        fb.decode(bytes(m.data))["Counter"] == c, n, rate, seconds, disable)
     finally:
-        b.shutdown()
+        if b is not None:
+            b.shutdown()
         emu.terminate()
-        emu.wait(timeout=30)
+        stop(emu)
 
 
 def against_bare_peer(bus: rig.Bus, n: int, rate: float, seconds: float,
                       prio: int | None) -> dict:
     peer = subprocess.Popen([sys.executable, transport.__file__, "--peer", str(n)],
-                            stdout=subprocess.PIPE, text=True, preexec_fn=peer_env(prio))
+                            cwd=TREE, stdout=subprocess.PIPE, text=True,
+                            preexec_fn=peer_env(prio))
     ids = {transport.ANSWER + k for k in range(1, n + 1)}
-    b = transport.open_as_sarcd(bus, sorted(ids))
     sync = can.Message(arbitration_id=transport.SYNC, data=bytes(1), is_extended_id=False)
+    b = None
     try:
+        b = transport.open_as_sarcd(bus, sorted(ids))
         if peer.stdout is None or peer.stdout.readline().strip() != "ready":
             raise RuntimeError("bench/answer_time.py: the bare peer did not start")
-        return answers(b, lambda _c: sync, lambda m, _c: m.arbitration_id in ids, n, rate,
-                       seconds, [])
+        return answers(b, peer, lambda _c: sync, lambda m, _c: m.arbitration_id in ids, n,
+                       rate, seconds, [])
     finally:
-        b.send(can.Message(arbitration_id=transport.STOP, is_extended_id=False))
-        b.shutdown()
-        peer.wait(timeout=30)
+        if b is not None:
+            b.send(can.Message(arbitration_id=transport.STOP, is_extended_id=False))
+            b.shutdown()
+        else:
+            peer.terminate()
+        stop(peer)
 
 
 def main() -> int:
@@ -159,10 +184,16 @@ def main() -> int:
         ap.error("--axes must be 1..15, --rate and --seconds > 0")
     bus = buses.pick("bench/answer_time.py")
     if args.rt_priority is not None:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.rt_priority))
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.rt_priority))
+        except (OSError, ValueError) as exc:  # a priority out of range, or no CAP_SYS_NICE
+            ap.error(f"--rt-priority {args.rt_priority}: {exc}")
+    cpus = os.sched_getaffinity(0)
     out: dict = {"bus": bus.interface, "axes": args.axes, "rate_hz": args.rate,
-                 "rt_priority": args.rt_priority}
-    with on_cpu(LOOP_CPU if LOOP_CPU in os.sched_getaffinity(0) else None):
+                 "rt_priority": args.rt_priority, "tree": str(TREE),
+                 "cpus": {"loop": LOOP_CPU if LOOP_CPU in cpus else None,
+                          "peer": PEER_CPU if PEER_CPU in cpus else None}}
+    with on_cpu(out["cpus"]["loop"]):
         out["emulator"] = against_emulator(bus, args.axes, args.rate, args.seconds,
                                            args.rt_priority)
         out["bare_peer"] = against_bare_peer(bus, args.axes, args.rate, args.seconds,

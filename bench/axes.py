@@ -115,9 +115,10 @@ def run_case(bus: rig.Bus, n_axes: int, rate: float, duration: float, sarcd_args
 
 
 def floor_bound_pct(floor: dict) -> float:
-    """The floor's late-wake-up rate, or when none of its wake-ups was late, the rate that
-    would show none in as many wake-ups 95 % of the time (3/n, the rule of three): a ratio to
-    that is a lower bound of the ratio to the floor, where the floor itself gives none."""
+    """The floor's late-wake-up rate, or when none of its n wake-ups was late, the 95 % upper
+    bound of that rate (3/n, the rule of three: a rate of 3/n shows no late wake-up in n only
+    5 % of the time). A ratio to it is a lower bound of the ratio to the floor, where the floor
+    itself gives none; with late wake-ups it is the ratio itself."""
     return floor["late_pct"] if floor["over_period"] else 300.0 / floor["cycles"]
 
 
@@ -229,6 +230,7 @@ def main() -> int:
               + f", faults {row['faults'] or 'none'}")
         result["cases"][name] = row
     progress.close()
+    Path(args.json).write_text(json.dumps(result, indent=2) + "\n")  # the runs, whatever follows
     result["cpu_split"] = cpu_split(result["cases"])
     for rate, split in result["cpu_split"].items():
         print(f"sarcd CPU at {rate}: {split['cpu_us_per_cycle_fixed']:.0f} us per cycle "

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from collections.abc import Callable
@@ -89,6 +90,9 @@ def main() -> int:
     args = ap.parse_args()
     if args.period <= 0 or args.samples < 10:
         ap.error("--period must be > 0 and --samples at least 10")
+    if args.cpu is not None and args.cpu not in os.sched_getaffinity(0):
+        ap.error(f"--cpu {args.cpu}: this process may run on CPUs "
+                 f"{sorted(os.sched_getaffinity(0))} only")
     with on_cpu(args.cpu):
         figures = measure(args.period, args.samples)
     for name, f in figures.items():

@@ -4,8 +4,8 @@ Like a real drive it keeps itself safe: a disabled state that ignores set-points
 watchdog whose fault is latched until the controller disables and re-enables, and a heartbeat.
 The plant is advanced to the wall-clock "now" before every frame is handled, so it runs in real
 time at its own rate whatever the bus does; and once a cycle, shortly before the next Sync is
-due, so that the Sync finds it nearly there and its answer is not held up by integrating a
-whole period of plant steps (a real drive's physics needs no catching up).
+due, so that the Sync finds it nearly there and its answer is not held up by the plant steps
+since the last frame (a real drive's physics needs no catching up).
 """
 
 from __future__ import annotations
@@ -107,8 +107,7 @@ class DriveNode:
             self.send_feedback(int(values["Counter"]), now)
             if self._last_sync is not None:
                 interval = now - self._last_sync
-                self._sync_interval = interval if 0.0 < interval <= MAX_SYNC_INTERVAL_S \
-                    else None
+                self._sync_interval = interval if interval <= MAX_SYNC_INTERVAL_S else None
             self._last_sync = now
         elif name == "CurrentCommand":
             self.counts["command"] += 1

@@ -108,6 +108,9 @@ def test_cold_ops_times_each_operation_and_writes_its_json(tmp_path: Path) -> No
     bad = subprocess.run([sys.executable, str(ROOT / "bench" / "cold_ops.py"), "--samples", "3"],
                          cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "--samples" in bad.stderr
+    off = subprocess.run([sys.executable, str(ROOT / "bench" / "cold_ops.py"), "--cpu", "999"],
+                         cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert off.returncode == 2 and "--cpu 999" in off.stderr
 
 
 def test_axes_splits_cpu_into_fixed_and_per_axis_and_bounds_a_zero_floor() -> None:
@@ -142,12 +145,12 @@ def test_answer_time_times_the_emulator_and_the_bare_peer(tmp_path: Path) -> Non
                        capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
     r = json.loads(out.read_text())
-    assert r["axes"] == 2 and r["rate_hz"] == 200.0
+    assert r["axes"] == 2 and r["rate_hz"] == 200.0 and r["tree"] == str(ROOT)
     for who in ("emulator", "bare_peer"):
         f = r[who]
         assert f["cycles"] > 0 and f["missed"] < f["cycles"], (who, f)  # some cycles answered
-        # Both answers of a cycle inside its 0.6-period window, the first no later than the last.
-        assert 0 < f["first_us"]["p50"] <= f["last_us"]["p50"] <= f["last_us"]["p99"] <= 3000
+        # Timed from the send (never before it), the first answer no later than the last.
+        assert 0 < f["first_us"]["p50"] <= f["last_us"]["p50"] <= f["last_us"]["p99"], (who, f)
     bad = subprocess.run([sys.executable, str(ROOT / "bench" / "answer_time.py"), "--axes", "0"],
                          cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "--axes" in bad.stderr

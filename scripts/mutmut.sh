@@ -37,6 +37,8 @@ SELECTION=(
   'drive_emulator.node.xǁDriveNodeǁsend_feedback__*'
   'drive_emulator.node.xǁDriveNodeǁadvance_to__*'
   'drive_emulator.node.xǁDriveNodeǁflush_delayed__*'
+  'drive_emulator.node.xǁDriveNodeǁpre_advance_at__*' 'drive_emulator.node.xǁDriveNodeǁrun__*'
+  'sarcd.daemon.loop.xǁHistogramǁ*'
   'drive_emulator.plant_clock.xǁPlantClockǁ*'
   'sarcd.host.udp_filter.*'
 )

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from sarcd.daemon.loop import Deadlines, Histogram
@@ -49,6 +51,23 @@ def test_histogram_percentiles() -> None:
     assert h.percentile(50) == 50 and h.percentile(99) == 99 and h.max == 100
     h.add(5000.0)  # beyond the bins: counted in the top bin, max kept exactly
     assert h.max == 5000.0 and h.percentile(100) == 1000
+
+
+def test_histogram_summary_of_none_one_and_many() -> None:
+    empty = Histogram(limit_us=1000).summary()
+    assert empty["count"] == 0 and all(math.isnan(empty[k]) for k in ("p50", "p99", "max"))
+    one = Histogram(limit_us=1000)
+    one.add(-5.26)  # a magnitude, rounded to 0.1 us for the max
+    assert one.summary() == {"p50": 5.0, "p99": 5.0, "max": 5.3, "count": 1}
+    assert one.percentile(1) == 5.0  # the lowest rank is the first sample, not the second
+    small = Histogram(limit_us=1000)
+    small.add(0.26)
+    assert small.max == 0.26 and small.summary()["max"] == 0.3  # under 1 us: kept, rounded
+    many = Histogram()
+    for v in range(1, 201):
+        many.add(float(v) + 0.04)
+    assert many.summary() == {"p50": 100.0, "p99": 198.0, "max": 200.0, "count": 200}
+    assert Histogram().summary()["count"] == 0 and len(Histogram().bins) == 50_001
 
 
 def test_bounded_recorder_keeps_the_newest_rows_in_order() -> None:

@@ -230,13 +230,12 @@ def main() -> int:
               + f", faults {row['faults'] or 'none'}")
         result["cases"][name] = row
     progress.close()
-    Path(args.json).write_text(json.dumps(result, indent=2) + "\n")  # the runs, whatever follows
     result["cpu_split"] = cpu_split(result["cases"])
+    Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
     for rate, split in result["cpu_split"].items():
         print(f"sarcd CPU at {rate}: {split['cpu_us_per_cycle_fixed']:.0f} us per cycle "
               f"fixed + {split['cpu_us_per_added_axis']:.0f} us per added axis "
               f"({split['cases']} cases)")
-    Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
     return 0
 
 

@@ -34,8 +34,7 @@ class DriveBank:
         poll = min(min(0.005, 0.5 * n.cfg.drive.watchdog_ms * 1e-3) for n in self.nodes)
         while not should_stop():
             now = self.clock()
-            due = [n.pending[0][0] for n in self.nodes if n.pending]
-            due += [t for n in self.nodes if (t := n.pre_advance_at(now)) is not None]
+            due = [t for n in self.nodes if (t := n.next_wake(now)) is not None]
             wait = poll if not due else max(0.0, min(poll, min(due) - now))
             msg = self.bus.recv(timeout=wait)
             # As on one drive: everything queued is handled before the watchdogs look.

@@ -88,6 +88,13 @@ class DriveNode:
         t = self._last_sync + PRE_ADVANCE_AT * self._sync_interval
         return t if t > now else None
 
+    def next_wake(self, now: float) -> float | None:
+        """The soonest a run loop must wake for this drive besides frames and its poll: a
+        delayed frame's due time or the pre-advance mark; None for neither."""
+        due = [t for t in (self.pending[0][0] if self.pending else None,
+                           self.pre_advance_at(now)) if t is not None]
+        return min(due) if due else None
+
     def output_current(self) -> float:
         return self.setpoint if self.state == ENABLED else 0.0
 
@@ -227,9 +234,8 @@ class DriveNode:
         poll = min(0.005, 0.5 * self.cfg.drive.watchdog_ms * 1e-3)
         while not should_stop():
             now = self.clock()
-            due = [t for t in (self.pending[0][0] if self.pending else None,
-                               self.pre_advance_at(now)) if t is not None]
-            wait = poll if not due else max(0.0, min(poll, min(due) - now))
+            due = self.next_wake(now)
+            wait = poll if due is None else max(0.0, min(poll, due - now))
             msg = self.bus.recv(timeout=wait)
             # Everything already queued is handled before the watchdog looks: if this process
             # was the one preempted, the commands did arrive in time, as on a real drive.

@@ -37,16 +37,14 @@ class Histogram:
         if v > self.max:
             self.max = v
 
-    def percentile(self, p: float, cumulative: np.ndarray | None = None) -> float:
+    def percentile(self, p: float) -> float:
         if self.count == 0:
             return math.nan
         rank = math.ceil(p / 100.0 * self.count)
-        cum = np.cumsum(self.bins) if cumulative is None else cumulative
-        return float(np.searchsorted(cum, max(rank, 1)))
+        return float(np.searchsorted(np.cumsum(self.bins), max(rank, 1)))
 
     def summary(self) -> dict[str, float]:
-        cum = np.cumsum(self.bins)  # the list converted once for both
-        return {"p50": self.percentile(50, cum), "p99": self.percentile(99, cum),
+        return {"p50": self.percentile(50), "p99": self.percentile(99),
                 "max": round(self.max, 1) if self.count else math.nan, "count": self.count}
 
 

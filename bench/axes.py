@@ -3,7 +3,7 @@ each against the machine's floor measured right before it.
 
     python bench/axes.py [--cases 1x500 2x500 4x500 1x1000 2x1000 1x2000] [--duration 10]
                          [--rt-priority 50] [--placement none,split,shared]
-                         [--json bench/results/axes.json]
+                         [--cycle same-cycle,pipelined] [--json bench/results/axes.json]
 
 A case NxR is N axes at R Hz: one sarcd (``axes:``, node 1 the paper's reference, the others
 sines of their own) and one ``drive-emulator --nodes 1..N`` (node n's motor J = 2/n^0.5), over
@@ -22,6 +22,11 @@ process round trip on one CPU and across two. The floor runs on sarcd's CPU (unp
 ratio to it is given as a lower bound (to 3/n, the rule of three). At the end, per rate
 with several axis counts, sarcd's CPU per cycle is split into a fixed part and a part per
 added axis.
+
+``--cycle``: ``same-cycle`` (sarcd's default: Sync, wait for the answers, commands) or
+``pipelined`` (``loop.pipelined``: commands from the answers to the last cycle's Sync, then
+the next Sync); several run each case once per cycle, one after the other, each with the
+bare transport loop of its own kind.
 """
 
 from __future__ import annotations
@@ -30,6 +35,7 @@ import argparse
 import json
 import os
 import sys
+from collections.abc import Iterable
 from dataclasses import replace
 from pathlib import Path
 
@@ -81,9 +87,11 @@ def bus_load(n_axes: int, rate: float) -> tuple[float, str | None]:
 
 
 def run_case(bus: rig.Bus, n_axes: int, rate: float, duration: float, sarcd_args: list[str],
-             emu_args: list[str], out: Path, timer_slack_ns: int | None = None) -> dict:
+             emu_args: list[str], out: Path, timer_slack_ns: int | None = None,
+             pipelined: bool = False) -> dict:
     nodes = list(range(1, n_axes + 1))
-    sarcd: dict = {"loop": {"max_missed_feedback": 100},  # as config/sarcd-vm.yaml: the run lasts
+    sarcd: dict = {"loop": {"max_missed_feedback": 100,  # as config/sarcd-vm.yaml: the run lasts
+                            "pipelined": pipelined},
                    "axes": [{"node_id": n, "trajectory": axis_setup(n)[0]} for n in nodes]}
     if timer_slack_ns is not None:
         sarcd["realtime"] = {"timer_slack_ns": timer_slack_ns}
@@ -101,6 +109,7 @@ def run_case(bus: rig.Bus, n_axes: int, rate: float, duration: float, sarcd_args
     row = {"cycles": s["cycles"], "overruns": s["overruns"],
            "overrun_pct": 100.0 * s["overruns"] / max(slots, 1),
            "missed_feedback": s["missed_feedback"], "latency_us": s["latency_us"],
+           "sample_age_us": s["sample_age_us"],
            "cpu_us_per_cycle": 1e6 * s["cpu_loop_s"] / max(s["cycles"], 1),
            "cpu_pct_emulator": 100.0 * emu_out.get("cpu_s", float("nan")) /
            max(emu_out.get("wall_s", duration), 1e-9),
@@ -125,19 +134,20 @@ def floor_bound_pct(floor: dict) -> float:
 def cpu_split(cases: dict[str, dict]) -> dict[str, dict[str, float]]:
     """Per rate and placement run with two or more axis counts, sarcd's CPU per cycle as a
     fixed part and a part per added axis (least squares over those cases), keyed "R Hz P"."""
-    groups: dict[tuple[float, str], list[tuple[int, float]]] = {}
+    groups: dict[tuple[float, str, str], list[tuple[int, float]]] = {}
     for row in cases.values():
         if "refused" not in row:
-            groups.setdefault((row["rate_hz"], row["placement"]), []).append(
+            groups.setdefault((row["rate_hz"], row["placement"],
+                               row.get("cycle", SAME_CYCLE)), []).append(
                 (row["axes"], row["cpu_us_per_cycle"]))
     out = {}
-    for (rate, place), points in sorted(groups.items()):
+    for (rate, place, cycle), points in sorted(groups.items()):
         if len({n for n, _ in points}) < 2:
             continue
         per_axis, fixed = np.polyfit([n for n, _ in points], [c for _, c in points], 1)
-        out[f"{rate:g} Hz {place}"] = {"cpu_us_per_added_axis": float(per_axis),
-                                       "cpu_us_per_cycle_fixed": float(fixed),
-                                       "cases": len(points)}
+        key = f"{rate:g} Hz {place}" + ("" if cycle == SAME_CYCLE else f" {cycle}")
+        out[key] = {"cpu_us_per_added_axis": float(per_axis),
+                    "cpu_us_per_cycle_fixed": float(fixed), "cases": len(points)}
     return out
 
 
@@ -145,14 +155,27 @@ def cpu_split(cases: dict[str, dict]) -> dict[str, dict[str, float]]:
 PLACEMENTS: dict[str, tuple[int, int] | None] = {"none": None, "split": (1, 0), "shared": (1, 1)}
 
 
-def placements(text: str) -> list[str]:
-    names = text.split(",")
+SAME_CYCLE, PIPELINED = "same-cycle", "pipelined"
+CYCLES = (SAME_CYCLE, PIPELINED)
+
+
+def _names(text: str, known: Iterable[str], what: str) -> list[str]:
+    names, known = text.split(","), list(known)
     for name in names:
-        if name not in PLACEMENTS:
+        if name not in known:
             raise argparse.ArgumentTypeError(
-                f"unknown placement {name!r} (choose from {', '.join(PLACEMENTS)})")
+                f"unknown {what} {name!r} (choose from {', '.join(known)})")
     if len(set(names)) != len(names):  # a second run of one would overwrite the first's
-        raise argparse.ArgumentTypeError(f"a placement named twice in {text!r}")
+        raise argparse.ArgumentTypeError(f"a {what} named twice in {text!r}")
+    return names
+
+
+def cycles(text: str) -> list[str]:
+    return _names(text, CYCLES, "cycle")
+
+
+def placements(text: str) -> list[str]:
+    names = _names(text, PLACEMENTS, "placement")
     if any(PLACEMENTS[n] for n in names) and not {0, 1} <= os.sched_getaffinity(0):
         raise argparse.ArgumentTypeError("placing sarcd and the emulator needs CPUs 0 and 1")
     return names
@@ -170,6 +193,9 @@ def main() -> int:
                     help="comma-separated, each case once per placement: none (the "
                          "scheduler's choice, the default), split (sarcd and the floor's loop "
                          "on CPU 1, the emulator on CPU 0), shared (both on CPU 1)")
+    ap.add_argument("--cycle", type=cycles, default=[SAME_CYCLE],
+                    help="comma-separated, each case once per cycle: same-cycle (the "
+                         "default) or pipelined (loop.pipelined)")
     ap.add_argument("--json", default=str(HERE / "results" / "axes.json"))
     args = ap.parse_args()
     bus = buses.pick("bench/axes.py")
@@ -179,18 +205,20 @@ def main() -> int:
                                timer_slack_ns=args.timer_slack_ns))
     result: dict = {"bus": bus.interface, "duration_s": args.duration,
                     "rt_priority": args.rt_priority, "timer_slack_ns": args.timer_slack_ns,
-                    "placements": args.placement, "cases": {}}
+                    "placements": args.placement, "cycles": args.cycle, "cases": {}}
     progress = Progress("bench/axes.py")
-    runs = [(case, place) for case in args.cases for place in args.placement]
-    for done, (case, place) in enumerate(runs):
+    runs = [(case, place, cycle) for case in args.cases for place in args.placement
+            for cycle in args.cycle]
+    for done, (case, place, cycle) in enumerate(runs):
         progress.update(done / len(runs), f"{case} next")
         n_axes, rate = int(case.split("x")[0]), float(case.split("x")[1])
         cpus = PLACEMENTS[place]
-        name = case if args.placement == ["none"] else f"{case}-{place}"
+        name = case + ("" if args.placement == ["none"] else f"-{place}") \
+            + ("" if args.cycle == [SAME_CYCLE] else f"-{cycle}")
         load, why = bus_load(n_axes, rate)
         if why is not None:
             print(f"{n_axes} axes at {rate:g} Hz: refused ({why})")
-            result["cases"][name] = {"refused": why, "placement": place}
+            result["cases"][name] = {"refused": why, "placement": place, "cycle": cycle}
             continue
         w = wakeup.measure(int(2.0 * rate), 1.0 / rate)
         # The floor right before each run, not once per rate: this machine's stalls come in
@@ -206,17 +234,21 @@ def main() -> int:
             sarcd_args += ["--cpus", str(cpus[0])]
             emu_args += ["--cpus", str(cpus[1])]
         row = run_case(bus, n_axes, rate, args.duration, sarcd_args, emu_args,
-                       HERE / "results" / f"axes-{name}", args.timer_slack_ns)
+                       HERE / "results" / f"axes-{name}", args.timer_slack_ns,
+                       pipelined=cycle == PIPELINED)
         floor = f["late_pct"]
-        row.update(axes=n_axes, rate_hz=rate, placement=place, bus_load_pct=load, floor=f,
+        row.update(axes=n_axes, rate_hz=rate, placement=place, cycle=cycle,
+                   bus_load_pct=load, floor=f,
                    wakeup=w,
                    overrun_ratio_to_floor=row["overrun_pct"] / floor if floor else None,
                    overrun_ratio_to_floor_bound=row["overrun_pct"] / floor_bound_pct(f))
         # The same frames with no sarcd and no drive code: the transport's share.
-        bare = row["bare_cycle"] = bare_cycle(bus, n_axes, rate, min(5.0, args.duration), cpus)
+        bare = row["bare_cycle"] = bare_cycle(bus, n_axes, rate, min(5.0, args.duration), cpus,
+                                              pipelined=cycle == PIPELINED)
         row["cpu_us_per_axis_per_cycle_net"] = \
             (row["cpu_us_per_cycle"] - bare["cpu_us_per_cycle"]) / n_axes
-        print(f"{n_axes} axes at {rate:g} Hz ({place}): overruns {row['overrun_pct']:.2f} % "
+        print(f"{n_axes} axes at {rate:g} Hz ({place}, {cycle}): overruns "
+              f"{row['overrun_pct']:.2f} % "
               f"(floor {floor:.2f} %, " + (f"x{row['overrun_ratio_to_floor']:.1f}" if floor
                                             else f"x>={row['overrun_ratio_to_floor_bound']:.1f}")
               + "),"
@@ -225,7 +257,8 @@ def main() -> int:
               f"({row['cpu_us_per_axis_per_cycle_net']:.0f} net of the bare loop's "
               f"{bare['cpu_us_per_cycle']:.0f} us/cycle, which overran "
               f"{bare['overrun_pct']:.2f} %), emulator "
-              f"{row['cpu_pct_emulator']:.0f} %, missed {row['missed_feedback']}, RMS x sim "
+              f"{row['cpu_pct_emulator']:.0f} %, missed {row['missed_feedback']}, sample age "
+              f"p50 {row['sample_age_us']['p50']:.0f} us, RMS x sim "
               + " ".join(f"{v:.2f}" for v in row["rms_ratio_to_sim"].values())
               + f", faults {row['faults'] or 'none'}")
         result["cases"][name] = row

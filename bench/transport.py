@@ -100,9 +100,9 @@ def bare_cycle(bus: rig.Bus, n_axes: int, rate: float, seconds: float,
     """CPU microseconds per cycle of sarcd's frame pattern with no sarcd code, and how many
     cycles got all their answers within the period; ``cpus``: the loop's CPU and the peer's,
     as bench/axes.py places sarcd and the emulator. ``pipelined``: not sarcd's cycle but the
-    one that wakes once a period (as an EtherCAT master does): take the answers to the last
-    period's Sync without waiting, send the commands and the next Sync, sleep; it costs the
-    loop a period of feedback delay and asks what that would save."""
+    one that wakes once a period (as an EtherCAT master does, and sarcd with ``loop.pipelined``):
+    take the answers to the last period's Sync that have come, without waiting, send the
+    commands and the next Sync, sleep; it costs the loop a period of feedback delay."""
     p = subprocess.Popen([sys.executable, __file__, "--peer", str(n_axes)],
                          stdout=subprocess.PIPE, text=True,
                          preexec_fn=None if cpus is None else
@@ -122,26 +122,27 @@ def bare_cycle(bus: rig.Bus, n_axes: int, rate: float, seconds: float,
             sched.start()
             cycles = complete = 0
             cpu0 = time.process_time()
+            pending = False  # pipelined: a Sync went out at the end of the last cycle
             while sched.due() - sched.t0 < seconds:
                 sched.wait()
                 got = 0
-                if pipelined:
-                    while (msg := b.recv(timeout=0.0)) is not None:
-                        got += msg.arbitration_id in answer_ids
+                if pending:
+                    deadline, pending = time.monotonic(), False
                 else:
                     b.send(sync, timeout=period)
                     deadline = time.monotonic() + window
-                    while got < n_axes:
-                        msg = b.recv(timeout=max(0.0, deadline - time.monotonic()))
-                        if msg is None:
-                            break
-                        got += msg.arbitration_id in answer_ids
+                while got < n_axes:
+                    msg = b.recv(timeout=max(0.0, deadline - time.monotonic()))
+                    if msg is None:
+                        break
+                    got += msg.arbitration_id in answer_ids
                 cycles += 1
                 complete += got == n_axes
                 for c in commands:
                     b.send(c, timeout=period)
                 if pipelined:
                     b.send(sync, timeout=period)
+                    pending = True
                 sched.finish()
             cpu = time.process_time() - cpu0
         b.send(can.Message(arbitration_id=STOP, is_extended_id=False))

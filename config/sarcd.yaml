@@ -11,6 +11,7 @@ bus:
 loop:
   rate_hz: 1000.0           # Hz
   feedback_window: 0.7      # fraction of the period to wait, from the Sync, for feedback
+  pipelined: false          # true: Sync after the commands, its answers read at the next deadline
   max_missed_feedback: 5    # consecutive misses -> fault FeedbackLost
   startup_timeout_s: 5.0    # s to wait for the first valid feedback
   status_rate_hz: 10.0      # Hz, ControllerStatus heartbeat

@@ -117,6 +117,11 @@ class LoopConfig:
     feedback_window: float = option(
         0.7, gt=0.0, lt=1.0,
         doc="fraction of the period to wait, from this cycle's Sync, for the feedback answering it")
+    pipelined: bool = option(
+        False, doc="send each cycle's request (Sync, SYNC, RTR) after its commands and take "
+                   "the answers at the next deadline: one wake-up a cycle and the drives' "
+                   "answer off the cycle's critical path, for one period more of feedback "
+                   "delay; false: request, wait, command within the cycle")
     max_missed_feedback: int = option(
         5, ge=1, le=1000, doc="consecutive missed feedbacks that trip the FeedbackLost fault")
     startup_timeout_s: float = option(5.0, unit="s", gt=0.0,

@@ -201,18 +201,19 @@ def run(cfg: DaemonConfig | None = None, faults: FaultConfig | None = None,
         before: Callable[[SimBus, DriveNode], None] | None = None,
         during: Callable[[Daemon, SimBus], None] | None = None,
         emulator: EmulatorConfig | list[EmulatorConfig] | None = None, mute_until: float = 0.0,
-        gone_at: float | None = None, **daemon_kw) -> Run:
+        gone_at: float | None = None, latency: float = LATENCY, **daemon_kw) -> Run:
     """One run of sarcd against the emulated drive on the simulated timeline.
 
     ``before(bus, drive)`` acts before sarcd starts; ``during(daemon, bus)`` before its loop
     (use ``bus.at(t, ...)`` to act mid-run); ``stall(t)`` freezes sarcd in its sleeps;
-    ``mute_until`` keeps the drive silent until then; ``gone_at`` takes the interface away.
+    ``mute_until`` keeps the drive silent until then; ``gone_at`` takes the interface away;
+    ``latency`` is every frame's time from send to arrival.
     """
     emu = emulator or EmulatorConfig()
     if faults is not None:  # the first drive's (give each drive its own in ``emulator``)
         emu = [replace(emu[0], faults=faults), *emu[1:]] if isinstance(emu, list) else \
             replace(emu, faults=faults)
-    bus = SimBus(emu, mute_until=mute_until, gone_at=gone_at)
+    bus = SimBus(emu, latency=latency, mute_until=mute_until, gone_at=gone_at)
     if stall is not None:
         bus.stall = stall
     if before is not None:

@@ -68,11 +68,15 @@ def test_wakeup_leaves_the_caller_as_it_was_and_names_a_failed_peer() -> None:
     assert set(os.listdir("/proc/self/fd")) == fds
 
 
-@pytest.mark.parametrize("arg,why", [
-    ("split,beside", "unknown placement 'beside' (choose from none, split, shared)"),
-    ("shared,split,shared", "a placement named twice in 'shared,split,shared'")])
-def test_axes_refuses_a_bad_placement_list(arg: str, why: str, tmp_path: Path) -> None:
-    p = subprocess.run([sys.executable, str(ROOT / "bench" / "axes.py"), "--placement", arg],
+@pytest.mark.parametrize("opt,arg,why", [
+    ("--placement", "split,beside",
+     "unknown placement 'beside' (choose from none, split, shared)"),
+    ("--placement", "shared,split,shared", "a placement named twice in 'shared,split,shared'"),
+    ("--cycle", "pipelined,async", "unknown cycle 'async' (choose from same-cycle, pipelined)"),
+    ("--cycle", "pipelined,pipelined", "a cycle named twice in 'pipelined,pipelined'")])
+def test_axes_refuses_a_bad_placement_or_cycle_list(opt: str, arg: str, why: str,
+                                                    tmp_path: Path) -> None:
+    p = subprocess.run([sys.executable, str(ROOT / "bench" / "axes.py"), opt, arg],
                        cwd=tmp_path, capture_output=True, text=True, timeout=60)
     assert p.returncode == 2, p.stderr
     assert why in p.stderr, p.stderr
@@ -116,15 +120,20 @@ def test_cold_ops_times_each_operation_and_writes_its_json(tmp_path: Path) -> No
 def test_axes_splits_cpu_into_fixed_and_per_axis_and_bounds_a_zero_floor() -> None:
     from bench import axes
 
-    def row(n: int, rate: float, cpu: float, place: str = "none") -> dict:
-        return {"axes": n, "rate_hz": rate, "cpu_us_per_cycle": cpu, "placement": place}
+    def row(n: int, rate: float, cpu: float, place: str = "none", **cycle: str) -> dict:
+        return {"axes": n, "rate_hz": rate, "cpu_us_per_cycle": cpu, "placement": place,
+                **cycle}
 
     cases = {"1x500": row(1, 500.0, 250.0), "2x500": row(2, 500.0, 300.0),
              "4x500": row(4, 500.0, 400.0), "1x1000": row(1, 1000.0, 190.0),
              "2x1000": row(2, 1000.0, 230.0), "4x1000": {"refused": "bus load"},
-             "1x2000": row(1, 2000.0, 240.0), "2x500-split": row(2, 500.0, 330.0, "split")}
+             "1x2000": row(1, 2000.0, 240.0), "2x500-split": row(2, 500.0, 330.0, "split"),
+             "1x1000-pipelined": row(1, 1000.0, 170.0, cycle="pipelined"),
+             "2x1000-pipelined": row(2, 1000.0, 200.0, cycle="pipelined")}
     split = axes.cpu_split(cases)
-    assert set(split) == {"500 Hz none", "1000 Hz none"}  # 2 kHz and split: one count each
+    # 2 kHz and split: one count each; the pipelined cycle is split apart from the other.
+    assert set(split) == {"500 Hz none", "1000 Hz none", "1000 Hz none pipelined"}
+    assert split["1000 Hz none pipelined"]["cpu_us_per_added_axis"] == pytest.approx(30.0)
     assert split["500 Hz none"]["cpu_us_per_added_axis"] == pytest.approx(50.0)
     assert split["500 Hz none"]["cpu_us_per_cycle_fixed"] == pytest.approx(200.0)
     assert split["1000 Hz none"]["cpu_us_per_added_axis"] == pytest.approx(40.0)

@@ -49,11 +49,12 @@ CIA402_LINK = Cia402LinkConfig(sdo_timeout=1.0, state_timeout=2.0)
 CIA402 = Cia402Config(sync_timeout_ms=STALL_S * 1e3)
 
 
-def profile_config(profile: str) -> DaemonConfig:
+def profile_config(profile: str, pipelined: bool = False) -> DaemonConfig:
     cfg = daemon_config(RATE)
     params = CIA402_LINK if profile == "cia402" else ODRIVE_LINK
     return replace(cfg, link=LinkSpec(profile, params),
-                   bus=replace(cfg.bus, node_id=NODE[profile]))
+                   bus=replace(cfg.bus, node_id=NODE[profile]),
+                   loop=replace(cfg.loop, pipelined=pipelined))
 
 
 @contextmanager
@@ -78,7 +79,7 @@ def drive_side(profile: str, channel: str) -> Iterator[Callable[[], None]]:
 
 
 def run_daemon(profile: str, channel: str, on_running: Callable[[], None] | None = None,
-               ) -> tuple[int, Daemon]:
+               pipelined: bool = False) -> tuple[int, Daemon]:
     bus = can.Bus(interface="virtual", channel=channel)
 
     def on_state(_state: int, name: str) -> None:
@@ -86,7 +87,7 @@ def run_daemon(profile: str, channel: str, on_running: Callable[[], None] | None
             threading.Timer(1.0, on_running).start()
 
     try:
-        d = Daemon(bus, profile_config(profile), on_state=on_state, keep_all=True)
+        d = Daemon(bus, profile_config(profile, pipelined), on_state=on_state, keep_all=True)
         return d.run(duration=DURATION), d
     finally:
         bus.shutdown()
@@ -112,12 +113,18 @@ def sim_rms_half() -> float:
     return record_summary(res["columns"], res["period"])["rms_error_half"]
 
 
-@pytest.mark.parametrize("profile", ["cia402", "odrive"])
-def test_the_daemon_brings_the_drive_up_and_tracks_like_the_simulation(profile: str) -> None:
+# Pipelined (loop.pipelined), each cycle's RPDO or torque set-point goes out right before the
+# next SYNC or estimate request: the links work unchanged in that order.
+PROFILE_CYCLES = [("cia402", False), ("odrive", False), ("cia402", True), ("odrive", True)]
+
+
+@pytest.mark.parametrize(("profile", "pipelined"), PROFILE_CYCLES)
+def test_the_daemon_brings_the_drive_up_and_tracks_like_the_simulation(profile: str,
+                                                                        pipelined: bool) -> None:
     ch = new_channel()
     tap = can.Bus(interface="virtual", channel=ch)
     with drive_side(profile, ch):
-        rc, d = run_daemon(profile, ch)
+        rc, d = run_daemon(profile, ch, pipelined=pipelined)
     s = d.summary()
     telemetry = own_telemetry(tap, NODE[profile])
     tap.shutdown()
@@ -129,6 +136,7 @@ def test_the_daemon_brings_the_drive_up_and_tracks_like_the_simulation(profile: 
     assert running and max(v["ErrorRms"] for v in running[-5:]) < 10 * s["rms_error_half"]
     assert rc == 0 and s["state"] == "Stopped" and s["faults"] == {}, s
     assert s["cycles"] > 0 and s["missed_feedback"] <= s["cycles"] // 2, s
+    assert s["pipelined"] is pipelined
     rms, share = settled_rms(d.recorder.columns(), 1 / RATE, since=DURATION / 2)
     ref = sim_rms_half()
     # Measured here on a loaded machine: cia402 1.1x sarc-sim (its RPDO acts one SYNC late,
@@ -177,13 +185,14 @@ def odrive_commands(frames: list[can.Message], node: int) -> tuple[int, list[tup
     return first_fault, cmds
 
 
-@pytest.mark.parametrize("profile", ["cia402", "odrive"])
-def test_a_drive_fault_stops_the_run_with_zero_torque_from_then_on(profile: str) -> None:
+@pytest.mark.parametrize(("profile", "pipelined"), PROFILE_CYCLES)
+def test_a_drive_fault_stops_the_run_with_zero_torque_from_then_on(profile: str,
+                                                                   pipelined: bool) -> None:
     ch = new_channel()
     spy = can.Bus(interface="virtual", channel=ch)
     try:
         with drive_side(profile, ch) as inject:
-            rc, d = run_daemon(profile, ch, on_running=inject)
+            rc, d = run_daemon(profile, ch, on_running=inject, pipelined=pipelined)
         frames = []
         while (m := spy.recv(timeout=0)) is not None:
             frames.append(m)

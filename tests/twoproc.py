@@ -52,6 +52,15 @@ def converge(bus: rig.Bus, out: Path, rate: float, emu: list[str]) -> dict:
     return rig.run_pair(bus, out, 5.0, ["--rate", str(rate), *SARCD_EXTRA], emu)
 
 
+def converge_pipelined(bus: rig.Bus, out: Path, rate: float, emu: list[str]) -> dict:
+    """The converge run with ``loop.pipelined: true`` added to the given sarcd config."""
+    sarcd = read_config(SARCD_EXTRA)
+    sarcd.setdefault("loop", {})["pipelined"] = True
+    (out / "sarcd-pipelined.yaml").write_text(yaml.safe_dump(sarcd))
+    return rig.run_pair(bus, out, 5.0, ["--rate", str(rate), "--config",
+                                        str(out / "sarcd-pipelined.yaml")], emu)
+
+
 def watchdog_on_sigkill(bus: rig.Bus, out: Path, rate: float, emu: list[str]) -> dict:
     with rig.Rig(bus, out) as r:
         drive = r.start_emulator("--json", *emu, stdout=out / "emulator.json")
@@ -335,7 +344,8 @@ def read_config(args: list[str]) -> dict:
     return yaml.safe_load(Path(args[args.index("--config") + 1]).read_text()) or {}
 
 
-SCENARIOS = {"converge": converge, "converge_cia402": converge_cia402,
+SCENARIOS = {"converge": converge, "converge_pipelined": converge_pipelined,
+             "converge_cia402": converge_cia402,
              "converge_odrive": converge_odrive, "converge_odrive_rtr": converge_odrive_rtr,
              "two_axes": two_axes, "four_axes": four_axes,
              "watchdog_on_sigkill": watchdog_on_sigkill,

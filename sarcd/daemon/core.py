@@ -2,9 +2,11 @@
 
 Each cycle (ros2_control's read/update/write): the link starts the cycle and collects every
 node's sample, until a deadline inside the cycle -> every axis updates -> the link sends every
-node's command. A missing sample holds that axis's last command; ``max_missed_feedback`` in a
-row, a drive fault, a second controller, or a non-finite value on ANY axis trips a fault: every
-axis zero current and disabled in that same cycle, run ended (exit 1; systemd restarts it).
+node's command. Pipelined (``loop.pipelined``), the request that starts a cycle goes out at
+the end of the one before, after its commands, so the drives answer while the daemon sleeps.
+A missing sample holds that axis's last command; ``max_missed_feedback`` in a row, a drive
+fault, a second controller, or a non-finite value on ANY axis trips a fault: every axis zero
+current and disabled in that same cycle, run ended (exit 1; systemd restarts it).
 
 States (ControllerState): Starting -> WaitFeedback -> Running -> Fault | Stopped.
 """
@@ -85,6 +87,8 @@ class Daemon:
         self.cycles = 0
         self.faults: Counter[str] = Counter()
         self.latency = Histogram()
+        self.sample_age = Histogram()  # the request a sample answers -> its command sent
+        self._pending: float | None = None  # when the request not yet collected went out
         self.k_enable = 0
         self.stop_requested = False
         self._waiting_for: list[int] = [a.node for a in self.axes]
@@ -177,18 +181,40 @@ class Daemon:
                                 est, axis.rho)
 
     # -- the cycle ------------------------------------------------------------------------
+    def _request(self, k: int) -> float:
+        """Start cycle k on the bus (its Sync, SYNC or RTR requests); returns when."""
+        self.link.start_cycle(k)
+        return self.clock()
+
     def cycle(self, now: float) -> None:
         k = self.sched.k
-        self.link.start_cycle(k)
-        # The window is the drives' time to answer, counted from this cycle's request (Sync,
-        # SYNC, RTR), not from the slot's due time: a cycle that woke late still gives them all
-        # of it instead of reading "missed" from drives that had no time to answer.
-        window_end = self.clock() + self.cfg.loop.feedback_window * self.period
+        pending, self._pending = self._pending, None
+        window = self.cfg.loop.feedback_window * self.period
         try:
-            samples = self.link.collect(window_end)
-        except LinkError as exc:
+            requested: float | None
+            if pending is None:  # unpipelined, or the first cycle
+                # The window counts from the request, not from the slot's due time: a cycle
+                # that woke late still gives the drives all of it instead of reading "missed"
+                # from drives that had no time to answer.
+                requested = self._request(k)
+                samples = self.link.collect(requested + window)
+            elif now - pending <= self.period + window:
+                # The request went out at the end of the last cycle: take what has come,
+                # never wait (a wait would put the next request late, and its answer too).
+                requested, samples = pending, self.link.collect(now)
+            else:
+                # Woken late (a stall): its answers were sampled before the stall, and a law
+                # fed them would act on where the motor was. The cycle holds, as on a miss.
+                requested, samples = None, {}
+            self._update(k, samples, requested)
+            if self.cfg.loop.pipelined and self.state != FAULT:
+                self._pending = self._request(k + 1)
+        except LinkError as exc:  # from the request, or from what was received
             self.trip(exc.kind, exc.detail, exc.node)
-            return
+
+    def _update(self, k: int, samples: dict[int, Sample], requested_at: float | None) -> None:
+        """Cycle k with the samples answering the request sent at ``requested_at`` (None:
+        none to use): update every axis, command every node."""
         if self.state == WAIT_FEEDBACK:
             self._waiting_for = [a.node for a in self.axes if a.node not in samples]
             if self._waiting_for:
@@ -219,6 +245,8 @@ class Daemon:
             latency = (sent - sample.t_rx) * 1e6
             axis.latency.add(latency)
             self.latency.add(latency)
+        if healthy and requested_at is not None:
+            self.sample_age.add((sent - requested_at) * 1e6)
         if healthy and self.on_healthy_cycle is not None:
             self.on_healthy_cycle()
 
@@ -239,6 +267,7 @@ class Daemon:
             self.shutdown()
             return 1
         self._set_state(WAIT_FEEDBACK)
+        self._pending = None
         self.sched.start()
         t_begin = self.clock()
         cpu_begin = time.process_time()
@@ -291,6 +320,7 @@ class Daemon:
             "skipped_slots": self.sched.skipped,
             "missed_feedback": sum(a.missed_feedback for a in self.axes),
             "latency_us": self.latency.summary(),
+            "sample_age_us": self.sample_age.summary(), "pipelined": self.cfg.loop.pipelined,
             "period_jitter_us": self.sched.jitter.summary(),
             "wake_lateness_us": self.sched.lateness.summary(),
             "faults": dict(self.faults), "bad_frames": dict(bad),

@@ -1,8 +1,9 @@
 """The drive-link seam: what the daemon needs of a drive, in meaning rather than frames.
 
 A link serves every node of one profile on one bus. The daemon's cycle is
-``start_cycle`` -> ``collect`` -> (law step per axis) -> ``command`` per node; ``arm`` before the
-first cycle and ``disarm`` after the last, whatever ended the run. Freshness is judged from what
+``start_cycle`` -> ``collect`` -> (law step per axis) -> ``command`` per node (pipelined, the
+next cycle's ``start_cycle`` follows the commands at once); ``arm`` before the first cycle and
+``disarm`` after the last, whatever ended the run. Freshness is judged from what
 arrived for this cycle, never from a counter echo: CANopen PDOs and ODrive estimates carry none.
 """
 

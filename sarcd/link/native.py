@@ -33,7 +33,8 @@ class NativeLink(Link):
         self.status_rate_hz = status_rate_hz
         self.proto = proto or Protocol()
         self.counts_per_rev = dict(counts_per_rev)
-        self._counter = 0
+        self._counter = 0  # the last Sync's, echoed by the feedback that answers it
+        self._synced = False  # a Sync went out (its counter is then in _counter)
         self._enabled: set[int] = set()  # nodes commanded on since the last disarm
         self._codec = {n: self.proto[n] for n in self.proto.messages}
         self._ids = {name: {n: c.frame_id(n) for n in self.nodes}
@@ -67,8 +68,15 @@ class NativeLink(Link):
         self.disarm()
 
     def start_cycle(self, k: int) -> None:
-        self._counter = k & 0xFF
-        self._put(self._syncs[self._counter], "Sync")
+        counter = k & 0xFF
+        if self._synced and counter == self._counter:
+            # The last Sync's counter again (a cycle that held on a late wake, then 256 slots
+            # skipped or none): answers to that one, still queued, would pass for this one's.
+            while (msg := self._receive(0.0)) is not None:
+                if self._classify(msg) is not None:
+                    self.bad_frames["stale_counter"] += 1
+        self._counter, self._synced = counter, True
+        self._put(self._syncs[counter], "Sync")
 
     def command(self, node: int, current: float, enable: bool) -> None:
         if enable:
@@ -96,11 +104,7 @@ class NativeLink(Link):
         while len(got) < len(self.nodes):
             # Past the deadline, still take what has already arrived: if it was this process
             # that was preempted, the drives' answers are waiting in the socket and are valid.
-            remaining = max(0.0, deadline - self.clock())
-            try:
-                msg = self.bus.recv(timeout=remaining)
-            except (can.CanError, OSError) as exc:  # the interface went down or away
-                raise LinkError(None, "BusError", f"receive failed: {exc}") from exc
+            msg = self._receive(max(0.0, deadline - self.clock()))
             if msg is None:
                 break
             t_rx = self.clock()
@@ -109,6 +113,12 @@ class NativeLink(Link):
                 node, values = fb
                 got[node] = self._sample(node, values, t_rx)
         return got
+
+    def _receive(self, timeout: float) -> can.Message | None:
+        try:
+            return self.bus.recv(timeout=timeout)
+        except (can.CanError, OSError) as exc:  # the interface went down or away
+            raise LinkError(None, "BusError", f"receive failed: {exc}") from exc
 
     def _sample(self, node: int, fb: Mapping[str, Any], t_rx: float) -> Sample:
         fault = None

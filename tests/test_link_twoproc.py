@@ -125,8 +125,7 @@ def test_closed_loop_converges(bus: str, tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("bus", BUSES)
-def test_the_pipelined_loop_converges_and_commands_from_the_last_sync(bus: str,
-                                                                      tmp_path: Path) -> None:
+def test_the_pipelined_loop_converges(bus: str, tmp_path: Path) -> None:
     r = scenario("converge_pipelined", bus, tmp_path)
     rate = VCAN_RATE if bus == "vcan" else 500.0
     s = r["summary"]
@@ -138,11 +137,8 @@ def test_the_pipelined_loop_converges_and_commands_from_the_last_sync(bus: str,
         bound = 2e-3 if host else 4e-3 if overran_share(s) < LOADED else 1e-2
         assert rms < bound, (rms, overran_share(s))
     assert s["final_estimates"]["J_hat"] >= 1.4
-    # Each command answers the Sync sent after the last cycle's commands, so the age of its
-    # sample spans one cycle's end to the next one's command: on absolute deadlines its median
-    # is the period however loaded the machine (it would take most cycles woken half a period
-    # late to halve it). Unpipelined it is the drive's answer time, under the 0.7 window.
-    assert 0.5e6 / rate < s["sample_age_us"]["p50"] < 1.5e6 / rate, s["sample_age_us"]
+    # The order of the frames and the age of each sample are pinned on simulated time
+    # (tests/test_pipelined.py); here, that ages were taken from the answers that came.
     assert 0 < s["sample_age_us"]["count"] <= s["cycles"]
     assert r["emulator"]["frames"]["sync"] >= s["cycles"]
 

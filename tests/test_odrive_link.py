@@ -349,3 +349,30 @@ def test_a_candump_capture_of_a_session_decodes_with_cantools(dbc, tmp_path):
     assert "Control_Mode: TORQUE_CONTROL" in out and "Input_Mode: PASSTHROUGH" in out
     assert f"{prefix}Get_Encoder_Estimates(" in out and f"{prefix}Set_Input_Torque(" in out
     assert "Axis_Requested_State: IDLE" in out  # the disarm
+
+
+def test_a_collect_long_after_its_start_cycle_takes_the_newest_estimate():
+    """Pipelined (loop.pipelined), a whole sleep lies between start_cycle and collect: the
+    estimate start_cycle read is a period old by then, and one that came during the sleep
+    must be the one used."""
+    ch = new_channel()
+    with _armed(ch, "streamed") as (link, axis):
+        pd_loop(link, 20, {0: 0.0})
+        axis.silent.add("Get_Encoder_Estimates")  # from here on, the estimates are ours
+        other = can.Bus(interface="virtual", channel=ch)
+        try:
+            def estimate(turns: float) -> None:
+                data = PROTO["Get_Encoder_Estimates"].encode(
+                    {"Pos_Estimate": turns, "Vel_Estimate": 0.0})
+                other.send(can.Message(arbitration_id=PROTO.frame_id("Get_Encoder_Estimates",
+                                                                      0),
+                                       data=data, is_extended_id=False))
+            time.sleep(0.05)  # a send the drive's thread had begun has landed
+            link.collect(time.monotonic())  # whatever the drive streamed last, used up
+            estimate(0.25)
+            link.start_cycle(1)  # reads it: the newest when the cycle was asked for
+            estimate(0.5)  # during the sleep
+            got = link.collect(time.monotonic())
+        finally:
+            other.shutdown()
+    assert got[0].q == pytest.approx(0.5 * 2 * math.pi)

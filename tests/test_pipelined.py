@@ -20,14 +20,15 @@ from drive_emulator.config import EmulatorConfig
 from drive_emulator.faults import FaultConfig
 from sarcd import config
 from sarcd.config import BusConfig
-from sarcd.daemon import DaemonConfig, StartupError
+from sarcd.daemon import Daemon, DaemonConfig, StartupError
 from sarcd.daemon.settings import INHERITED, AxisConfig
+from sarcd.link.base import LinkError
 from sarcd.link.native import NativeLink
 from sarcd.plant.encoder import position_from_counts
 from sarcd.schema import ConfigError
 from tests.busrig import commands, off
 from tests.harness import PROTO, daemon_config, new_channel
-from tests.simrig import LATENCY, Run, run, sim_config
+from tests.simrig import LATENCY, Run, SimBus, run, sim_config
 
 RATE = 1000.0
 T = 1.0 / RATE
@@ -70,10 +71,12 @@ def test_each_cycle_commands_from_the_last_cycles_sync_then_sends_the_next() -> 
     assert min(ages[1:]) == pytest.approx(T) and max(ages[1:]) == pytest.approx(T)
     # Its figures say so: from the request to the command, one period; unpipelined, the
     # Sync's way there and the answer's way back.
-    assert s["sample_age_us"]["p50"] == s["sample_age_us"]["max"] == pytest.approx(1e6 * T)
+    # (1 us histogram bins: a bin's floor.)
+    assert s["sample_age_us"]["p50"] == pytest.approx(1e6 * T, abs=1.0)
+    assert s["sample_age_us"]["max"] == pytest.approx(1e6 * T, abs=1.0)
     same = run(sim_config(RATE), duration=1.0).summary
     assert same["pipelined"] is False
-    assert same["sample_age_us"]["max"] == pytest.approx(2e6 * LATENCY)
+    assert same["sample_age_us"]["max"] == pytest.approx(2e6 * LATENCY, abs=1.0)
 
 
 def test_the_pipelined_daemon_tracks_like_the_simulator(sarc_sampled: dict) -> None:
@@ -101,7 +104,7 @@ def test_an_answer_past_the_window_serves_the_pipelined_cycle_only() -> None:
         run(sim_config(RATE, startup_timeout_s=0.2), duration=0.5, latency=late)
 
 
-def test_a_dropped_answer_is_one_miss_one_held_command_and_no_age() -> None:
+def test_a_dropped_answer_is_one_miss_and_no_age() -> None:
     r = run(pipelined(sim_config(RATE, max_missed_feedback=25)),
             faults=FaultConfig(drop_fraction=0.05, seed=3), duration=1.0)
     s = r.summary
@@ -128,15 +131,14 @@ def stall_once(at: float, periods: float) -> tuple[list[float], object]:
 def test_a_cycle_woken_past_the_window_holds_instead_of_using_old_answers(
         late: float, held: int) -> None:
     """Woken 0.6 of a period late, the answers to the Sync of the cycle before are 1.6 periods
-    old, within a period and the 0.7 window: used. At 0.8 late they are not: the cycle holds
-    (one miss) and the next judges them stale."""
+    old, within a period and the 0.7 window: used. At 0.8 late they are not: the cycle reads
+    them, uses none and holds (one miss); nothing is left to be judged stale."""
     stalled, stall = stall_once(0.3, late)
     r = run(pipelined(sim_config(RATE)), duration=0.6, stall=stall)
     s = r.summary
     assert stalled and r.rc == 0 and s["faults"] == {}
     assert s["wake_lateness_us"]["max"] == pytest.approx(late * T * 1e6, abs=1.0)
-    assert s["overruns"] == 0 and s["missed_feedback"] == held
-    assert s["bad_frames"] == ({"stale_counter": 1} if held else {})
+    assert s["overruns"] == 0 and s["missed_feedback"] == held and s["bad_frames"] == {}
     # The late cycle's command: the one before it repeated (held), or a new one.
     cmds = [(t, c) for t, name, c in sarcd_frames(r) if name == "CurrentCommand"]
     i = next(i for i, (t, _) in enumerate(cmds) if t > stalled[0])
@@ -145,15 +147,29 @@ def test_a_cycle_woken_past_the_window_holds_instead_of_using_old_answers(
     assert s["cycles"] + s["skipped_slots"] == 0.6 * RATE + 1
 
 
+def test_a_held_cycle_still_reads_a_drive_fault_and_trips_before_it_commands() -> None:
+    """The drive faults at its tick at 0.300 s (enabled at 0.3 ms, due at 0.2993 s), and the
+    cycle after it wakes past the window: the answer it will not use carries the fault bit."""
+    stalled, stall = stall_once(0.3, 0.8)
+    r = run(pipelined(sim_config(RATE)), duration=0.6, stall=stall,
+            faults=FaultConfig(fault_at_s=0.299, fault_kind="OverCurrent"))
+    s = r.summary
+    assert stalled and r.rc == 1 and s["faults"] == {"DriveFault": 1} and s["fault_node"] == 1
+    # The late cycle's first command is the trip's: zero current, Enable 0.
+    after = [f.values for f in r.bus.frames("sarcd")
+             if f.name == "CurrentCommand" and f.t > stalled[0]]
+    assert after and all(off(c) for c in after), after
+
+
 def test_a_stall_skips_its_slots_and_the_sync_sent_after_it_serves_the_next_cycle() -> None:
     stalled, stall = stall_once(0.3, 10)
     r = run(pipelined(sim_config(RATE)), duration=0.6, stall=stall)
     s = r.summary
     assert stalled and r.rc == 0 and s["faults"] == {}
     assert s["overruns"] == 1 and s["skipped_slots"] == 10
-    # The late cycle held (its answers were a stall old); the next judged them stale, and
-    # took the answer to the Sync the late cycle sent.
-    assert s["missed_feedback"] == 1 and s["bad_frames"] == {"stale_counter": 1}
+    # The late cycle held (its answers were a stall old); the next took the answer to the
+    # Sync the late cycle sent.
+    assert s["missed_feedback"] == 1 and s["bad_frames"] == {}
     syncs = [(t, c) for t, name, c in sarcd_frames(r) if name == "Sync" and t >= T]
     # One Sync a cycle: the counter jumps once, over the skipped slots, as unpipelined.
     gaps = sorted((b[1] - a[1]) % 256 for a, b in itertools.pairwise(syncs))
@@ -163,9 +179,9 @@ def test_a_stall_skips_its_slots_and_the_sync_sent_after_it_serves_the_next_cycl
 
 
 def test_a_sync_repeating_the_last_counter_first_drops_what_answers_that_one() -> None:
-    """After a held cycle, 255 slots skipped (or a held cycle's request for the slot it was
-    already asked for) put the last Sync's counter on the next: an answer to the old Sync,
-    still queued, would pass for the new one's."""
+    """255 slots skipped after a cycle whose answers were not all read put the last Sync's
+    counter on the next: an answer to the old Sync, still queued, would pass for the new
+    one's."""
     ch = new_channel()
     ours, drive = can.Bus(interface="virtual", channel=ch), can.Bus(interface="virtual",
                                                                       channel=ch)
@@ -249,3 +265,30 @@ def test_the_option_is_a_yaml_boolean_named_in_its_error(tmp_path: Path) -> None
     bad.write_text("loop: {pipelined: 1}\n")
     with pytest.raises(ConfigError, match=r"loop\.pipelined: expected true or false, got 1"):
         config.load(DaemonConfig, bad)
+
+
+@pytest.mark.parametrize("on", [False, True])
+def test_a_link_error_from_the_request_trips_the_fault_and_asks_for_nothing_more(
+        on: bool) -> None:
+    """A link whose request reads the bus (cia402's start_cycle does) can raise there: the
+    cycle trips as on a receive error, instead of the error escaping the loop."""
+    def failing_request(d: Daemon, bus: SimBus) -> None:
+        real = d.link.start_cycle
+
+        def start_cycle(k: int) -> None:
+            if bus.t >= 0.3:
+                raise LinkError(None, "BusError", "receive failed: Network is down")
+            real(k)
+        d.link.start_cycle = start_cycle  # type: ignore[method-assign]
+
+    r = run(pipelined(sim_config(RATE), on), duration=0.6, during=failing_request)
+    s = r.summary
+    assert r.rc == 1 and s["faults"] == {"BusError": 1} and s["state"] == "Fault"
+    # From the trip on (pipelined, after that cycle's command had gone out): only the trip's
+    # and the shutdown's zero commands, and no Sync.
+    sent = [f for f in r.bus.frames("sarcd") if f.name in ("Sync", "CurrentCommand")]
+    trip = next(i for i, f in enumerate(sent) if i > 2 and f.name == "CurrentCommand"
+                and f.values["Enable"] == 0)
+    assert [f.name for f in sent[trip:]] == ["CurrentCommand"] * 2
+    assert all(off(f.values) for f in sent[trip:])
+    assert sent[trip - 1].t < 0.3 + T and sent[trip].t >= 0.3

@@ -182,9 +182,12 @@ class Daemon:
 
     # -- the cycle ------------------------------------------------------------------------
     def _request(self, k: int) -> float:
-        """Start cycle k on the bus (its Sync, SYNC or RTR requests); returns when."""
+        """Start cycle k on the bus (its Sync, SYNC or RTR requests); returns when (taken
+        before it, so that a preemption during the send makes its answers look older, never
+        younger)."""
+        t = self.clock()
         self.link.start_cycle(k)
-        return self.clock()
+        return t
 
     def cycle(self, now: float) -> None:
         k = self.sched.k
@@ -204,7 +207,12 @@ class Daemon:
                 requested, samples = pending, self.link.collect(now)
             else:
                 # Woken late (a stall): its answers were sampled before the stall, and a law
-                # fed them would act on where the motor was. The cycle holds, as on a miss.
+                # fed them would act on where the motor was. The cycle holds, as on a miss;
+                # what has come is still read, for the faults and conflicts it may carry.
+                for node, old in self.link.collect(now).items():
+                    if old.fault is not None:
+                        self.trip(*old.fault, node)
+                        return
                 requested, samples = None, {}
             self._update(k, samples, requested)
             if self.cfg.loop.pipelined and self.state != FAULT:

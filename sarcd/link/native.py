@@ -70,8 +70,8 @@ class NativeLink(Link):
     def start_cycle(self, k: int) -> None:
         counter = k & 0xFF
         if self._synced and counter == self._counter:
-            # The last Sync's counter again (a cycle that held on a late wake, then 256 slots
-            # skipped or none): answers to that one, still queued, would pass for this one's.
+            # The last Sync's counter again (255 slots skipped after a cycle whose answers
+            # were not all read): answers to that one, still queued, would pass for this one's.
             while (msg := self._receive(0.0)) is not None:
                 if self._classify(msg) is not None:
                     self.bad_frames["stale_counter"] += 1

@@ -164,6 +164,9 @@ class ODriveLink(Link):
 
     def collect(self, deadline: float) -> dict[int, Sample]:
         out: dict[int, Sample] = {}
+        # What came since start_cycle first: pipelined, a whole sleep lies between them, and
+        # the estimate start_cycle took would pass for fresh while a newer one waits.
+        self._receive(0.0)
         drained = False
         while True:
             for n in self.nodes:

@@ -148,13 +148,15 @@ def test_a_cycle_woken_past_the_window_holds_instead_of_using_old_answers(
 
 
 def test_a_held_cycle_still_reads_a_drive_fault_and_trips_before_it_commands() -> None:
-    """The drive faults at its tick at 0.300 s (enabled at 0.3 ms, due at 0.2993 s), and the
-    cycle after it wakes past the window: the answer it will not use carries the fault bit."""
-    stalled, stall = stall_once(0.3, 0.8)
+    """The drive faults at its tick at 0.305 s (enabled at 0.3 ms, due at 0.3048 s; between
+    its heartbeats, so no DriveStatus says it first), and the cycle after it wakes past the
+    window: the answer it will not use carries the fault bit."""
+    stalled, stall = stall_once(0.305, 0.8)
     r = run(pipelined(sim_config(RATE)), duration=0.6, stall=stall,
-            faults=FaultConfig(fault_at_s=0.299, fault_kind="OverCurrent"))
+            faults=FaultConfig(fault_at_s=0.3045, fault_kind="OverCurrent"))
     s = r.summary
     assert stalled and r.rc == 1 and s["faults"] == {"DriveFault": 1} and s["fault_node"] == 1
+    assert s["fault_detail"] == "feedback carries the drive's fault bit"
     # The late cycle's first command is the trip's: zero current, Enable 0.
     after = [f.values for f in r.bus.frames("sarcd")
              if f.name == "CurrentCommand" and f.t > stalled[0]]

@@ -16,19 +16,18 @@ from pathlib import Path
 import can
 import pytest
 
-from drive_emulator.config import EmulatorConfig
 from drive_emulator.faults import FaultConfig
 from sarcd import config
-from sarcd.config import BusConfig
 from sarcd.daemon import Daemon, DaemonConfig, StartupError
-from sarcd.daemon.settings import INHERITED, AxisConfig
 from sarcd.link.base import LinkError
 from sarcd.link.native import NativeLink
 from sarcd.plant.encoder import position_from_counts
 from sarcd.schema import ConfigError
 from tests.busrig import commands, off
-from tests.harness import PROTO, daemon_config, new_channel
+from tests.harness import daemon_config, new_channel
 from tests.simrig import LATENCY, Run, SimBus, run, sim_config
+from tests.test_drive_node_exact import on_node
+from tests.test_sim_safety import two_axes, two_drives
 
 RATE = 1000.0
 T = 1.0 / RATE
@@ -192,7 +191,8 @@ def test_a_sync_repeating_the_last_counter_first_drops_what_answers_that_one() -
                         status_rate_hz=10.0, warn=lambda *a: None)
 
         def answer(counter: int, counts: int) -> None:
-            drive.send(feedback(2, counter, counts))
+            drive.send(on_node("DriveFeedback", 2, Position=counts, Velocity=0.0,
+                               Counter=counter, Enabled=1, Fault=0, EncoderError=0))
         waits: list[float | None] = []
         recv = ours.recv
 
@@ -222,27 +222,11 @@ def test_a_sync_repeating_the_last_counter_first_drops_what_answers_that_one() -
         drive.shutdown()
 
 
-def feedback(node: int, counter: int, counts: int) -> can.Message:
-    fid, data = PROTO.encode("DriveFeedback", {"Position": counts, "Velocity": 0.0,
-                                               "Counter": counter, "Enabled": 1, "Fault": 0,
-                                               "EncoderError": 0})
-    return can.Message(arbitration_id=fid & 0x7F0 | node, data=data, is_extended_id=False)
-
-
-def two_axes() -> DaemonConfig:
-    base = sim_config(RATE)
-    ax = {k: getattr(base, k) for k in INHERITED}
-    return pipelined(replace(base, axes=(AxisConfig(node_id=1, **ax),
-                                         AxisConfig(node_id=2, **ax))))
-
-
 def test_a_fault_on_axis_two_stops_both_and_sends_no_sync_after_it(
         caplog: pytest.LogCaptureFixture) -> None:
-    drives = [EmulatorConfig(bus=replace(BusConfig(), node_id=1)),
-              EmulatorConfig(bus=replace(BusConfig(), node_id=2),
-                             faults=FaultConfig(fault_at_s=0.3, fault_kind="OverCurrent"))]
+    drives = two_drives(FaultConfig(fault_at_s=0.3, fault_kind="OverCurrent"))
     with caplog.at_level(logging.ERROR, logger="sarcd"):
-        r = run(two_axes(), emulator=drives, duration=1.0)
+        r = run(pipelined(two_axes(RATE)), emulator=drives, duration=1.0)
     s = r.summary
     assert r.rc == 1 and s["faults"] == {"DriveFault": 1} and s["fault_node"] == 2
     assert s["axes"]["2"]["fault"] == "DriveFault" and s["axes"]["1"]["fault"] is None

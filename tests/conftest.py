@@ -9,6 +9,7 @@ import pytest
 
 from sarcd.rehearsal import sim
 from sarcd.results.metrics import summary
+from tests.cia402_rig import make_rig  # noqa: F401  (the cia402 link tests' rig)
 
 
 @pytest.fixture(autouse=True)

@@ -19,7 +19,7 @@ import pytest
 from canopen.profiles.p402 import BaseNode402
 
 from drive_emulator.cia402 import DEFAULT_EDS, Cia402Config, Cia402Drive
-from tests.test_cia402_link import wait_until
+from tests.cia402_rig import wait_until
 
 SYNC_S = 0.005
 

@@ -26,6 +26,7 @@ from canopen.sdo import SdoAbortedError
 from drive_emulator.cia402_power import PowerMachine, PowerState
 from drive_emulator.plant_clock import PlantClock
 from sarcd.link.cia402 import DEFAULT_EDS
+from sarcd.link.cia402_units import Unit, UnitError, position_unit, velocity_unit
 from sarcd.link.pdo_codec import MappingError, PdoCodec, entries_from_od
 from sarcd.plant.plant import Plant, PlantParams
 from sarcd.schema import option
@@ -70,6 +71,21 @@ class Cia402Config:
                                         "fault, EMCY 0x8700")
     poll_ms: float = option(1.0, unit="ms", gt=0.0, le=50.0,
                             doc="longest wait for a frame before the timers are checked")
+    position_unit: int | None = option(None, ge=0, le=2**32 - 1,
+                                       doc="SI unit position 0x60A8, e.g. 0xFF410000 = 0.1 "
+                                           "degree; null = no 0x60A8, 0x6064 in increments")
+    velocity_unit: int | None = option(None, ge=0, le=2**32 - 1,
+                                       doc="SI unit velocity 0x60A9, e.g. 0xFDB44700 = 0.001 "
+                                           "rpm; null = no 0x60A9, 0x606C in increments/s")
+
+    def __post_init__(self) -> None:
+        for name, decode in (("position_unit", position_unit), ("velocity_unit", velocity_unit)):
+            value = getattr(self, name)
+            if value is not None:
+                try:
+                    decode(value)
+                except UnitError as exc:
+                    raise ValueError(f"{name}: {exc}") from None
 
 
 class _Tx:
@@ -100,6 +116,10 @@ class Cia402Drive:
             raise ValueError(f"node id {node_id} outside 1..127")
         self.bus, self.id, self.cfg, self.clock = bus, node_id, cfg or Cia402Config(), clock
         self.od = canopen.import_od(str(eds), node_id)
+        self._position_scale = self._add_unit(0x60A8, "SI unit position",
+                                              self.cfg.position_unit, position_unit)
+        self._velocity_scale = self._add_unit(0x60A9, "SI unit velocity",
+                                              self.cfg.velocity_unit, velocity_unit)
         self.node = canopen.LocalNode(node_id, self.od)
         # The heartbeat is ours (timed by our loop); python-canopen's would start a thread.
         self.node._write_callbacks.remove(self.node.nmt.on_write)
@@ -116,6 +136,17 @@ class Cia402Drive:
         self._lock = threading.Lock()
         self._dirty = False
         self._reset_application()
+
+    def _add_unit(self, index: int, name: str, value: int | None,
+                  decode: Callable[[int], Unit]) -> float | None:
+        """The SI unit object, in the dictionary only when configured (drives whose firmware
+        predates the objects have none: a master must cope with either); its scale."""
+        if value is None:
+            return None
+        var = objectdictionary.ODVariable(name, index, 0)
+        var.data_type, var.access_type, var.default = objectdictionary.UNSIGNED32, "ro", value
+        self.od.add_object(var)
+        return decode(value).scale
 
     # -- state that a reset restores ----------------------------------------------------
     def _reset_application(self) -> None:
@@ -199,9 +230,9 @@ class Cia402Drive:
         if index == 0x6041:
             return self.power.statusword(self.limited, following=self.mode == CST)
         if index == 0x6064:
-            return self.plant.feedback().counts
+            return self._position_actual()
         if index == 0x606C:
-            return self._velocity_counts()
+            return self._velocity_actual()
         if index == 0x6077:
             return self._torque_actual()
         return {0x6040: self.controlword, 0x6060: self.mode, 0x6061: self.mode,
@@ -432,8 +463,17 @@ class Cia402Drive:
     def _advance(self, now: float) -> None:
         self.plant_clock.advance_to(now, self.output_current)
 
-    def _velocity_counts(self) -> int:
-        v = self.plant.feedback().velocity / self.encoder.rad_per_count
+    def _position_actual(self) -> int:
+        if self._position_scale is None:
+            return self.plant.feedback().counts
+        # The encoder's count, expressed in the unit: a drive in 0.1 degree with a 16384-count
+        # encoder still resolves only what its encoder does.
+        q = self.plant.feedback().counts * self.encoder.rad_per_count
+        return max(-2**31, min(2**31 - 1, round(q / self._position_scale)))
+
+    def _velocity_actual(self) -> int:
+        scale = self._velocity_scale or self.encoder.rad_per_count
+        v = self.plant.feedback().velocity / scale
         return max(-2**31, min(2**31 - 1, round(v)))
 
     def _torque_actual(self) -> int:

@@ -60,7 +60,8 @@ def profile_config(profile: str, pipelined: bool = False) -> DaemonConfig:
 
 
 @contextmanager
-def drive_side(profile: str, channel: str) -> Iterator[Callable[[], None]]:
+def drive_side(profile: str, channel: str, cia402: Cia402Config = CIA402
+               ) -> Iterator[Callable[[], None]]:
     """The emulated drive serving ``channel``; yields what injects its fault."""
     if profile == "odrive":
         with serving(lambda: can.Bus(interface="virtual", channel=channel), [NODE[profile]],
@@ -68,7 +69,7 @@ def drive_side(profile: str, channel: str) -> Iterator[Callable[[], None]]:
             yield lambda: axes[NODE[profile]].inject_error(DRV_FAULT)
         return
     bus = can.Bus(interface="virtual", channel=channel)
-    drive = Cia402Drive(bus, NODE[profile], CIA402)
+    drive = Cia402Drive(bus, NODE[profile], cia402)
     stop = threading.Event()
     th = threading.Thread(target=serve, args=(bus, [drive], stop.is_set), daemon=True)
     th.start()
@@ -149,6 +150,22 @@ def test_the_daemon_brings_the_drive_up_and_tracks_like_the_simulation(profile: 
     # Twice the bound on a loaded run (tests/harness.py LOADED).
     if tracking_judged(share, s):
         assert rms <= loaded_bound(3.0 * ref, s), (rms, ref, share, overran_share(s))
+    assert s["final_estimates"]["J_hat"] == pytest.approx(2.0, rel=0.3), s["final_estimates"]
+
+
+def test_the_daemon_tracks_a_cia402_drive_that_reports_in_si_units() -> None:
+    """A drive at 0.001 rpm and 0.0001 degree (0x60A9, 0x60A8; maxon's and Synapticon's kind
+    of setting): the link reads the units at bring-up, and the run is the one in increments."""
+    ch = new_channel()
+    with drive_side("cia402", ch, replace(CIA402, velocity_unit=0xFDB44700,
+                                          position_unit=0xFC410000)):
+        rc, d = run_daemon("cia402", ch)
+    s = d.summary()
+    assert rc == 0 and s["state"] == "Stopped" and s["faults"] == {}, s
+    assert s["cycles"] > 0 and s["missed_feedback"] <= s["cycles"] // 2, s
+    rms, share = settled_rms(d.recorder.columns(), 1 / RATE, since=DURATION / 2)
+    if tracking_judged(share, s):
+        assert rms <= loaded_bound(3.0 * sim_rms_half(), s), (rms, share, overran_share(s))
     assert s["final_estimates"]["J_hat"] == pytest.approx(2.0, rel=0.3), s["final_estimates"]
 
 

@@ -31,6 +31,7 @@ from canopen.sdo import SdoAbortedError, SdoCommunicationError, SdoVariable
 
 from sarcd.frames.codec import DBC_DIR
 from sarcd.link.base import FrameSpec, Link, LinkError, Sample
+from sarcd.link.cia402_units import Unit, UnitError, position_unit, velocity_unit
 from sarcd.link.pdo_codec import PdoCodec, entries_from_od
 from sarcd.plant.encoder import position_from_counts
 from sarcd.schema import option
@@ -59,6 +60,8 @@ SW_FAULT = 0x0008
 # it (not synchronised, another mode) and OPERATION ENABLED alone puts no torque under our law.
 SW_FOLLOWING = 0x1000
 ERROR_REGISTER_GENERIC = 0x01  # 0x1001 bit 0: set while any error stands (CiA 301)
+# SDO aborts that say an object or sub-index is not in the drive's dictionary (CiA 301).
+ABORT_NO_OBJECT, ABORT_NO_SUBINDEX = 0x06020000, 0x06090011
 NMT_NAMES = {0x00: "boot-up", 0x04: "STOPPED", 0x05: "OPERATIONAL", 0x7F: "PRE-OPERATIONAL"}
 
 # The mapping this link writes: RPDO1, TPDO1, TPDO2 (the EDS defaults of the emulated drive).
@@ -75,6 +78,11 @@ class Cia402LinkConfig:
     counts_per_rev: int | None = option(None, unit="counts/rev", ge=4, le=2**31,
                                         doc="position increments per revolution; null = read "
                                             "0x608F (encoder increments / motor revolutions)")
+    units: str = option("drive", choices=("drive", "increments"),
+                        doc="drive: read SI unit position and velocity (0x60A8, 0x60A9) and "
+                            "convert from them, increments where the drive has neither; "
+                            "increments: take 0x6064 and 0x606C as increments and "
+                            "increments/s without reading them")
     master_id: int = option(127, ge=1, le=127,
                             doc="sarcd's node id: its heartbeat is 0x700 + this")
     heartbeat_ms: int = option(100, unit="ms", ge=1, le=65535, doc="sarcd's heartbeat period")
@@ -115,6 +123,8 @@ def emcy_text(code: int) -> str:
 class _Node:
     remote: canopen.RemoteNode
     counts_per_rev: int = 0
+    position_unit: Unit | None = None  # None: 0x6064 in increments (no 0x60A8)
+    velocity_unit: Unit | None = None  # None: 0x606C in increments/s (no 0x60A9)
     rated_torque: float = 0.0  # Nm
     tpdo1: tuple[int, int] | None = None  # this cycle's (statusword, position)
     tpdo2: tuple[int, int] | None = None  # (velocity, torque)
@@ -265,6 +275,9 @@ class Cia402Link(Link):
                                 "whole number of counts per revolution; set "
                                 "link.counts_per_rev")
             node.counts_per_rev = increments // revolutions
+        if self.cfg.units == "drive":
+            node.position_unit = self._unit(nid, 0x60A8, position_unit)
+            node.velocity_unit = self._unit(nid, 0x60A9, velocity_unit)
         for com, mapping, cob, words in ((0x1400, 0x1600, 0x200 + nid, RPDO1),
                                          (0x1800, 0x1A00, 0x180 + nid, TPDO1),
                                          (0x1801, 0x1A01, 0x280 + nid, TPDO2)):
@@ -305,6 +318,32 @@ class Cia402Link(Link):
         node.controlword = CW_ENABLE_OPERATION
         log.info("node %d: operation enabled in CST (vendor 0x%08X product 0x%08X)", nid,
                  *self.identity[nid])
+
+    def _unit(self, nid: int, index: int, decode: Callable[[int], Unit]) -> Unit | None:
+        """The drive's SI unit object, decoded; None where its dictionary has no such object.
+
+        Read by a plain upload: the object need not be in our EDS, only in the drive's.
+        """
+        try:
+            raw = self.n[nid].remote.sdo.upload(index, 0)
+        except SdoAbortedError as exc:
+            if exc.code in (ABORT_NO_OBJECT, ABORT_NO_SUBINDEX):
+                return None
+            raise self._sdo_error(nid, f"read 0x{index:04X}", exc) from None
+        except (SdoCommunicationError, can.CanError) as exc:
+            raise self._sdo_error(nid, f"read 0x{index:04X}", exc) from None
+        if len(raw) != 4:
+            raise LinkError(nid, "BadParameter", f"0x{index:04X} is {len(raw)} bytes, not an "
+                                                 "UNSIGNED32")
+        try:
+            unit = decode(int.from_bytes(raw, "little"))
+        except UnitError as exc:
+            raise LinkError(nid, "BadParameter", f"0x{index:04X} SI unit {exc}; set the drive "
+                                                 "to rad, degree or revolution (per s or min), "
+                                                 "or link.units: increments if it reports "
+                                                 "increments") from None
+        log.info("node %d: 0x%04X: %s per step", nid, index, unit)
+        return unit
 
     def _poll(self, read: Callable[[], int], ok: Callable[[int], bool]) -> int:
         """Read until ``ok`` or ``state_timeout``; returns the last value read."""
@@ -417,8 +456,11 @@ class Cia402Link(Link):
         why = None if enabled else f"statusword 0x{sw:04X}: {state}" + (
             ", bit 12 clear: not following the target torque" if state == "OPERATION ENABLED"
             else "")
-        return Sample(q=position_from_counts(pos, node.counts_per_rev),
-                      qdot=vel * 2.0 * math.pi / node.counts_per_rev, t_rx=node.t_rx,
+        q = position_from_counts(pos, node.counts_per_rev) if node.position_unit is None \
+            else pos * node.position_unit.scale
+        qdot = vel * 2.0 * math.pi / node.counts_per_rev if node.velocity_unit is None \
+            else vel * node.velocity_unit.scale
+        return Sample(q=q, qdot=qdot, t_rx=node.t_rx,
                       enabled=enabled, fault=fault, why_disabled=why)
 
     def command(self, node: int, current: float, enable: bool) -> None:

@@ -211,6 +211,44 @@ def test_bring_up_fails_fast_on_an_axis_error_that_clear_errors_does_not_clear()
     assert refusals == 1
 
 
+def test_bring_up_refuses_a_stream_slower_than_encoder_ms_naming_the_drive_setting():
+    """ODrive's firmware streams estimates every 10 ms unless told otherwise: a loop set for
+    1 ms would miss nine in ten and end in FeedbackLost. The bring-up measures the stream."""
+    ch = new_channel()
+    with odrives(ch, (0,), odrive_config(encoder_ms=10.0, heartbeat_ms=20.0)):
+        bus = can.Bus(interface="virtual", channel=ch)
+        link = ODriveLink(bus, (0,), replace(link_config("streamed"), encoder_ms=1.0))
+        try:
+            with pytest.raises(LinkError) as exc:
+                link.arm(timeout=PATIENCE_S)
+        finally:
+            link.disarm()
+            bus.shutdown()
+    assert (exc.value.node, exc.value.kind) == (0, "BringUp") and not link.armed
+    m = re.match(r"Get_Encoder_Estimates every ([0-9.]+) ms \(median of 10\), but "
+                 r"link.encoder_ms is 1: set the drive's axis.config.can.encoder_msg_rate_ms",
+                 exc.value.detail)
+    assert m, exc.value.detail
+    # The median of ten intervals: a few late ones on a loaded machine do not move it far.
+    assert 9.0 <= float(m.group(1)) < 40.0
+
+
+def test_bring_up_with_no_stream_names_the_setting_that_is_off():
+    ch = new_channel()
+    with odrives(ch, (0,), odrive_config(encoder_ms=0.0, heartbeat_ms=20.0)):
+        bus = can.Bus(interface="virtual", channel=ch)
+        link = ODriveLink(bus, (0,), link_config("streamed"))
+        try:
+            with pytest.raises(LinkError) as exc:
+                link.arm(timeout=1.0)
+        finally:
+            link.disarm()
+            bus.shutdown()
+    assert (exc.value.node, exc.value.kind) == (0, "BringUp") and not link.armed
+    assert exc.value.detail.startswith("only 0 Get_Encoder_Estimates between CLOSED_LOOP_CONTROL")
+    assert "encoder_msg_rate_ms 0 (off)" in exc.value.detail
+
+
 @contextmanager
 def _armed(ch: str, sampling: str, **drive: object) -> Iterator[tuple[ODriveLink, ODriveAxis]]:
     """One armed node 0 and its link."""

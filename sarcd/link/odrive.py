@@ -24,11 +24,14 @@ reports what they did; frames of nodes not ours are ignored.
 
 from __future__ import annotations
 
+import itertools
 import logging
 import math
+import statistics
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import can
 
@@ -47,6 +50,10 @@ _FEED_PERIOD = 0.02  # s between zero-torque frames while bring-up waits (feeds 
 # A receive stamp older than this, or from the future (the wall clock stepped, or a bus with
 # no stamps of its own), is not believed: the time of reading stands in.
 STAMP_MAX_AGE_S = 10.0
+# Streamed sampling: at bring-up the interval of this many estimates is measured, and a median
+# over this factor of encoder_ms refuses the drive (ODrive's firmware default is 10 ms: a
+# 1 kHz loop on it would miss nine estimates in ten and end in FeedbackLost, unexplained).
+STREAM_INTERVALS, STREAM_SLACK = 10, 4.0
 # The interfaces whose stamps are time.time()'s: the kernel's receive time (SocketCAN,
 # udp_multicast) or the sender's send time (virtual). Others stamp with an adapter's clock,
 # lined up with time.time() once when the bus opens, and drift from it (kvaser, pcan).
@@ -93,6 +100,8 @@ class _Node:
     result: int = 0
     est: tuple[float, float, float] | None = None  # (pos rev, vel rev/s, arrival)
     used: float | None = None  # arrival time of the estimate last handed to the law
+    # arrivals of the last estimates, for the stream's interval at bring-up
+    arrivals: deque[float] = field(default_factory=lambda: deque(maxlen=STREAM_INTERVALS + 1))
 
 
 class ODriveLink(Link):
@@ -177,9 +186,46 @@ class ODriveLink(Link):
                     self._send(m, "Set_Input_Torque", {"Input_Torque": 0.0})
                 next_feed = now + _FEED_PERIOD
             self._receive(min(0.005, max(0.0, min(deadline, next_feed) - now)))
+        if self.cfg.sampling == "streamed":
+            self._check_stream(deadline, next_feed)
         self.armed = True
         log.info("ODrive nodes %s armed (TORQUE_CONTROL, PASSTHROUGH, %s sampling)",
                  ", ".join(map(str, self.nodes)), self.cfg.sampling)
+
+    def _check_stream(self, deadline: float, next_feed: float) -> None:
+        """Refuse a drive whose estimates come slower than ``encoder_ms`` says: measured over
+        the next STREAM_INTERVALS of them, the watchdog fed meanwhile."""
+        for s in self.state.values():
+            s.arrivals.clear()
+        while True:
+            short = [n for n, s in self.state.items() if len(s.arrivals) <= STREAM_INTERVALS]
+            if not short:
+                break
+            now = self.clock()
+            if now >= deadline:
+                n = short[0]
+                got = len(self.state[n].arrivals)
+                raise LinkError(n, "BringUp", f"only {got} Get_Encoder_Estimates between "
+                                "CLOSED_LOOP_CONTROL and the end of the bring-up "
+                                f"({STREAM_INTERVALS + 1} measure the stream): is the drive's "
+                                "axis.config.can.encoder_msg_rate_ms 0 (off)? Set it to "
+                                f"link.encoder_ms ({self.cfg.encoder_ms:g}) or use sampling: "
+                                "rtr")
+            if now >= next_feed:
+                for m in self.nodes:
+                    self._send(m, "Set_Input_Torque", {"Input_Torque": 0.0})
+                next_feed = now + _FEED_PERIOD
+            self._receive(min(0.005, max(0.0, min(deadline, next_feed) - now)))
+        for n, s in self.state.items():
+            t = list(s.arrivals)
+            interval = statistics.median(b - a for a, b in itertools.pairwise(t))
+            if interval > STREAM_SLACK * self.cfg.encoder_ms * 1e-3:
+                raise LinkError(n, "BringUp", f"Get_Encoder_Estimates every "
+                                f"{interval * 1e3:.1f} ms (median of {STREAM_INTERVALS}), but "
+                                f"link.encoder_ms is {self.cfg.encoder_ms:g}: set the drive's "
+                                "axis.config.can.encoder_msg_rate_ms to it (the firmware's "
+                                "default is 10) or link.encoder_ms to the drive's")
+            log.info("node %d: estimates every %.2f ms (median)", n, interval * 1e3)
 
     def start_cycle(self, k: int) -> None:
         self._receive(0.0)  # everything that arrived before this cycle, with its arrival time
@@ -302,6 +348,7 @@ class ODriveLink(Link):
                 self.bad_frames["non_finite"] += 1
                 return
             s.est = (pos, vel, now)
+            s.arrivals.append(now)
         elif cmd in self._control:
             raise LinkError(node, "ControllerConflict",
                             f"{self._control[cmd]} from another host on node {node}")

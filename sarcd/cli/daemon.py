@@ -34,6 +34,7 @@ from sarcd.cli.common import (
     write_json,
 )
 from sarcd.daemon import RUNNING, STATE_NAMES, Daemon, DaemonConfig, StartupError, check
+from sarcd.daemon.interlock import InterlockEngagedError, RestartInterlock, describe
 from sarcd.daemon.settings import axes_of, link_frames
 from sarcd.host import rt
 from sarcd.host.bus import BusOpenError, open_bus
@@ -49,7 +50,8 @@ def parser() -> Parser:
     p = Parser("sarcd", __doc__.strip(), epilog="""examples:
   sarcd --iface vcan0 --duration 10 --summary out/summary.json --record out/record.csv
   sarcd --check-config /etc/sarcd/sarcd.yaml
-  sarcd --check-config /etc/sarcd/sarcd.yaml --iface can0 --rate 500   (as it would start)""")
+  sarcd --check-config /etc/sarcd/sarcd.yaml --iface can0 --rate 500   (as it would start)
+  sarcd --clear-interlock /var/lib/sarcd/can0/interlock.json   (after a trip, once checked)""")
     p.add_argument("--iface", metavar="CHANNEL", help="bus channel, e.g. can0 or vcan0 "
                    "(overrides bus.channel)")
     p.add_argument("--interface", help="python-can interface (overrides bus.interface; "
@@ -70,6 +72,14 @@ def parser() -> Parser:
                    help="stop after S seconds of closed-loop control")
     p.add_argument("--summary", metavar="FILE", help="write the run's figures as JSON")
     p.add_argument("--json", action="store_true", help="print the summary JSON on stdout")
+    p.add_argument("--restart-interlock", metavar="FILE",
+                   help="refuse to start while FILE exists: the run before tripped, crashed, "
+                        "was killed or lost power. Written before the bus opens, rewritten "
+                        "with the fault on a trip, removed only by an orderly end (exit 0). "
+                        "The systemd unit starts sarcd with it")
+    p.add_argument("--clear-interlock", metavar="FILE",
+                   help="say how the run FILE records ended, remove FILE and exit 0 (once "
+                        "the machine has been checked); runs nothing")
     p.add_argument("--record", metavar="FILE", help="write the time series as CSV "
                    "(the sarc-sim --record format); with several axes one file per axis, "
                    "FILE's name with -nodeN before its suffix")
@@ -99,7 +109,8 @@ def with_flags(cfg: DaemonConfig, args: Any, path: str | None = None) -> DaemonC
 
 # What --check-config cannot take: it runs nothing, so these would be silently ignored.
 RUN_ONLY = {"config": "--config", "duration": "--duration", "summary": "--summary",
-            "json": "--json", "record": "--record", "wait_bus": "--wait-bus"}
+            "json": "--json", "record": "--record", "wait_bus": "--wait-bus",
+            "restart_interlock": "--restart-interlock"}
 
 
 def check_only(args: Any) -> int:
@@ -120,9 +131,33 @@ def check_only(args: Any) -> int:
     return EXIT_OK
 
 
+def clear_interlock(args: Any) -> int:
+    """--clear-interlock FILE: the operator's acknowledgement of the last run's end."""
+    given = [flag for name, flag in {**RUN_ONLY, "check_config": "--check-config"}.items()
+             if getattr(args, name) is not None and getattr(args, name) is not False]
+    if given:
+        log.error("--clear-interlock clears an interlock and runs nothing: %s %s not apply",
+                  ", ".join(given), "does" if len(given) == 1 else "do")
+        return EXIT_USAGE
+    interlock = RestartInterlock(Path(args.clear_interlock))
+    try:
+        record = interlock.read()
+        if record is None:
+            log.info("%s: no interlock to clear", interlock.path)
+            return EXIT_OK
+        interlock.release()
+    except OSError as exc:
+        log.error("cannot clear the interlock: %s", exc)
+        return EXIT_RUNTIME
+    log.warning("%s cleared: %s", interlock.path, describe(record))
+    return EXIT_OK
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     setup_logging(args.verbose)
+    if args.clear_interlock:
+        return clear_interlock(args)
     if args.check_config:
         return check_only(args)
     try:
@@ -136,11 +171,27 @@ def main(argv: list[str] | None = None) -> int:
             log.error("%s", why)
             return EXIT_USAGE
     notifier = Notifier()
+    interlock = RestartInterlock(Path(args.restart_interlock)) if args.restart_interlock \
+        else None
+    if interlock is not None:
+        try:
+            interlock.check()
+            interlock.engage("running", channel=cfg.bus.channel)
+        except InterlockEngagedError as exc:
+            log.error("restart interlock: %s", exc)
+            notifier.stopping("restart interlock engaged")
+            return EXIT_RUNTIME
+        except OSError as exc:  # the promise cannot be kept: do not start
+            log.error("restart interlock: cannot write %s: %s", interlock.path, exc)
+            notifier.stopping("restart interlock not writable")
+            return EXIT_RUNTIME
     try:
         bus = open_with_retry(cfg, args.wait_bus or 0.0, notifier)
     except BusOpenError as exc:
         log.error("%s", exc)
         notifier.stopping(f"bus error: {exc}")
+        if interlock is not None:
+            interlock.release()  # no drive was touched
         return EXIT_RUNTIME
 
     def reload() -> DaemonConfig | None:
@@ -196,6 +247,8 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         bus.shutdown()
         notifier.close()
+    if interlock is not None:
+        end_interlock(interlock, rc, daemon, cfg.bus.channel)
     report = daemon.summary()
     if args.summary:
         write_json(args.summary, report)
@@ -208,6 +261,20 @@ def main(argv: list[str] | None = None) -> int:
              report["cycles"], report["overruns"], report["missed_feedback"],
              report["latency_us"]["p99"], report["faults"] or "none")
     return rc
+
+
+def end_interlock(interlock: RestartInterlock, rc: int, daemon: Daemon, channel: str) -> None:
+    """Released by an orderly end; any other keeps it, with the fault when there is one."""
+    try:
+        if rc == EXIT_OK:
+            interlock.release()
+        else:
+            interlock.engage("fault", channel=channel, fault=daemon.fault or f"exit {rc}",
+                             node=daemon.fault_node, detail=daemon.fault_detail)
+            log.error("restart interlock kept at %s: clear it with `sarcd --clear-interlock "
+                      "%s` once the machine has been checked", interlock.path, interlock.path)
+    except OSError as exc:  # the "running" record stays: still engaged
+        log.error("restart interlock: cannot update %s: %s", interlock.path, exc)
 
 
 def record_paths(target: str, nodes: list[int]) -> dict[int, Path]:

@@ -1,0 +1,154 @@
+"""The restart interlock (``--restart-interlock FILE``): a run that trips, crashes or is killed
+leaves FILE, and the next start refuses to touch the drives until ``--clear-interlock``; an
+orderly end removes it. sarcd runs in this process on python-can's virtual bus, the emulator in
+a thread, as in test_cli_signals."""
+
+from __future__ import annotations
+
+import configparser
+import json
+import os
+import signal
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from drive_emulator.config import DriveParams, EmulatorConfig
+from drive_emulator.faults import FaultConfig
+from sarcd.cli import daemon as cli
+from sarcd.daemon.core import Daemon
+from sarcd.daemon.interlock import InterlockEngagedError, RestartInterlock
+from tests.busrig import TimedSpy, commands, from_last_sync, off
+from tests.harness import drive, new_channel
+from tests.test_cli_signals import CONFIG, signal_once_running
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(autouse=True)
+def _signals_restored():
+    saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
+    yield
+    for s, h in saved.items():
+        signal.signal(s, h)
+
+
+# What the emulated drive sends unasked; everything else on the bus is sarcd's or an answer to it.
+DRIVE_OWN = ("DriveStatus",)
+
+
+def run(tmp_path: Path, latch: Path, faults: FaultConfig | None = None,
+        signum: int | None = None, duration: float = 60.0) -> tuple[int, list]:
+    """sarcd's run and the frames on the bus but the drive's own status."""
+    cfg = tmp_path / "sarcd.yaml"
+    cfg.write_text(CONFIG)
+    ch = new_channel()
+    spy = TimedSpy(ch)
+    with drive(ch, replace(EmulatorConfig(), drive=DriveParams(watchdog_ms=1000.0),
+                           faults=faults or FaultConfig())), signal_once_running(signum):
+        rc = cli.main(["--interface", "virtual", "--iface", ch, "--config", str(cfg),
+                       "--duration", str(duration), "--restart-interlock", str(latch)])
+    frames = [f for f in spy.frames() if f.name not in DRIVE_OWN]
+    spy.close()
+    return rc, frames
+
+
+def test_a_trip_keeps_the_interlock_and_the_next_start_touches_no_drive(tmp_path, capsys):
+    latch = tmp_path / "interlock.json"
+    rc, frames = run(tmp_path, latch, FaultConfig(fault_at_s=0.5, fault_kind="OverCurrent"))
+    assert rc == 1 and all(off(c) for c in from_last_sync(frames))
+    record = json.loads(latch.read_text())
+    assert record["state"] == "fault" and record["fault"] == "DriveFault"
+    assert record["node"] == 1 and record["detail"] == "feedback carries the drive's fault bit"
+    assert record["pid"] == os.getpid() and record["channel"].startswith("sarcd-test")
+
+    capsys.readouterr()
+    rc, frames = run(tmp_path, latch)
+    assert rc == 1
+    assert frames == []  # not a Sync, not a command: the drives were left as they were
+    said = capsys.readouterr().err
+    assert f"restart interlock: {latch}: the run of pid {os.getpid()} tripped at" in said
+    assert "DriveFault on node 1" in said and f"sarcd --clear-interlock {latch}" in said
+    assert json.loads(latch.read_text()) == record  # a refused start changes nothing
+
+    assert cli.main(["--clear-interlock", str(latch)]) == 0 and not latch.exists()
+    rc, frames = run(tmp_path, latch, signum=signal.SIGTERM)
+    assert rc == 0 and not latch.exists()  # an orderly end releases it
+    cmds = commands(frames)
+    assert any(c["Enable"] == 1 for c in cmds) and off(cmds[-1])
+
+
+def test_a_crash_leaves_the_running_record_and_blocks_the_next_start(tmp_path, monkeypatch):
+    latch = tmp_path / "interlock.json"
+
+    def crash(self, duration=None):
+        assert json.loads(latch.read_text())["state"] == "running"  # written before the run
+        raise RuntimeError("a bug in the loop")
+
+    monkeypatch.setattr(Daemon, "run", crash)
+    with pytest.raises(RuntimeError, match="a bug"):
+        run(tmp_path, latch)
+    assert json.loads(latch.read_text())["state"] == "running"
+    monkeypatch.undo()
+    with pytest.raises(InterlockEngagedError, match="never ended in order"):
+        RestartInterlock(latch).check()
+    rc, frames = run(tmp_path, latch)
+    assert rc == 1 and frames == []
+
+
+def test_a_run_to_its_duration_releases_the_interlock(tmp_path):
+    latch = tmp_path / "interlock.json"
+    rc, frames = run(tmp_path, latch, duration=0.5)
+    assert rc == 0 and not latch.exists()
+    assert any(c["Enable"] == 1 for c in commands(frames))
+
+
+def test_an_interlock_that_cannot_be_written_refuses_the_start(tmp_path, capsys):
+    latch = tmp_path / "no-such-dir" / "interlock.json"
+    rc, frames = run(tmp_path, latch)
+    assert rc == 1 and frames == [] and not latch.exists()
+    assert f"restart interlock: cannot write {latch}" in capsys.readouterr().err
+
+
+def test_a_bus_that_does_not_open_releases_it(tmp_path):
+    latch = tmp_path / "interlock.json"
+    assert cli.main(["--iface", "nosuch0", "--restart-interlock", str(latch)]) == 1
+    assert not latch.exists()  # no drive was touched: nothing to acknowledge
+
+
+def test_an_unreadable_file_still_engages(tmp_path):
+    latch = tmp_path / "interlock.json"
+    latch.write_text("{half a reco")
+    with pytest.raises(InterlockEngagedError, match="unreadable interlock file"):
+        RestartInterlock(latch).check()
+    rc, frames = run(tmp_path, latch)
+    assert rc == 1 and frames == []
+
+
+def test_clear_interlock_says_what_it_cleared_and_runs_nothing(tmp_path, capsys):
+    latch = tmp_path / "interlock.json"
+    RestartInterlock(latch).engage("fault", fault="FeedbackLost", node=3, detail="silent")
+    assert cli.main(["--clear-interlock", str(latch), "--duration", "1"]) == 2
+    assert latch.exists()
+    assert "--duration does not apply" in capsys.readouterr().err
+    assert cli.main(["--clear-interlock", str(latch)]) == 0 and not latch.exists()
+    said = capsys.readouterr().err
+    assert f"{latch} cleared: the run of pid {os.getpid()} tripped at" in said
+    assert "FeedbackLost on node 3 (silent)" in said
+    assert cli.main(["--clear-interlock", str(latch)]) == 0
+    assert "no interlock to clear" in capsys.readouterr().err
+    assert cli.main(["--check-config", str(ROOT / "config/sarcd.yaml"),
+                     "--restart-interlock", str(latch)]) == 2
+
+
+def test_the_unit_starts_sarcd_with_the_interlock_in_its_state_directory() -> None:
+    unit = configparser.ConfigParser(strict=False, interpolation=None)
+    unit.optionxform = str  # type: ignore[assignment,method-assign]
+    unit.read(ROOT / "systemd" / "sarcd@.service")
+    svc = unit["Service"]
+    # Relative: WorkingDirectory is the instance's StateDirectory, kept across reboots.
+    assert "--restart-interlock interlock.json" in svc["ExecStart"]
+    assert svc["StateDirectory"] == "sarcd/%i" and svc["WorkingDirectory"] == "%S/sarcd/%i"
+    args = cli.parser().parse_args(svc["ExecStart"].split()[1:])
+    assert args.restart_interlock == "interlock.json"

@@ -112,15 +112,6 @@ def make_rig() -> Iterator[Callable[..., Rig]]:
         rig.close()
 
 
-def wait_until(pred: Callable[[], bool], timeout: float = 2.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while not pred():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.005)
-    return True
-
-
 def samples_of(hist: list[dict[int, Sample]], nid: int) -> int:
     return sum(nid in h for h in hist)
 

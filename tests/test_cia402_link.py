@@ -29,8 +29,8 @@ from tests.cia402_rig import (
     cycles_until,
     last_sample,
     samples_of,
-    wait_until,
 )
+from tests.harness import wait_until
 
 
 @pytest.mark.parametrize("echo", [False, True])
@@ -66,7 +66,7 @@ def test_bring_up_configures_the_drive_and_a_pd_loop_tracks_over_two_nodes(make_
 
     rig.link.disarm()
     for d in rig.drives:
-        assert wait_until(lambda d=d: d.nmt == NMT_PRE_OPERATIONAL)
+        wait_until(lambda d=d: d.nmt == NMT_PRE_OPERATIONAL, "d.nmt == NMT_PRE_OPERATIONAL")
         assert d.power.state is PowerState.QUICK_STOP_ACTIVE and d.target == 0
         assert d.output_current() == 0.0
 
@@ -77,7 +77,7 @@ def test_disarm_with_disable_operation_leaves_switched_on(make_rig) -> None:
     rig.cycles(10, lambda n, t, s: 3.0)
     rig.link.disarm()
     d = rig.drives[0]
-    assert wait_until(lambda: d.nmt == NMT_PRE_OPERATIONAL)
+    wait_until(lambda: d.nmt == NMT_PRE_OPERATIONAL, "d.nmt == NMT_PRE_OPERATIONAL")
     assert d.power.state is PowerState.SWITCHED_ON and d.target == 0
 
 
@@ -90,7 +90,7 @@ def test_the_command_acts_one_sync_later(make_rig) -> None:
     time.sleep(0.05)
     assert d.target == 0  # held until the next SYNC
     rig.link.start_cycle(0)
-    assert wait_until(lambda: d.target == 2000)
+    wait_until(lambda: d.target == 2000, "d.target == 2000")
 
 
 def test_answers_already_queued_past_the_deadline_are_taken(make_rig) -> None:
@@ -105,7 +105,7 @@ def test_answers_already_queued_past_the_deadline_are_taken(make_rig) -> None:
         rig.link.start_cycle(k)
         # Both TPDOs answering this SYNC are on the bus (counted once sent) before the
         # master, "preempted", collects past its deadline.
-        assert wait_until(lambda n=tpdos: d.counts["tpdo"] >= n + 2, timeout=10.0)
+        wait_until(lambda n=tpdos: d.counts["tpdo"] >= n + 2, "d.counts['tpdo'] >= n + 2")
         got = rig.link.collect(time.monotonic() - 1.0)
         assert 1 in got and got[1].enabled and got[1].fault is None, k
     assert rig.link.bad_frames["late"] == 0
@@ -170,9 +170,9 @@ def test_no_drive_no_boot_up(make_rig) -> None:
 def test_a_drive_left_in_fault_is_reset_during_bring_up(make_rig) -> None:
     rig = make_rig()
     d = rig.drives[0]
-    assert wait_until(lambda: d.nmt == NMT_PRE_OPERATIONAL)
+    wait_until(lambda: d.nmt == NMT_PRE_OPERATIONAL, "d.nmt == NMT_PRE_OPERATIONAL")
     d.inject_fault(0x5530)
-    assert wait_until(lambda: d.power.state is PowerState.FAULT)
+    wait_until(lambda: d.power.state is PowerState.FAULT, "d.power.state is PowerState.FAULT")
     rig.link.arm(ARM_S)
     assert d.power.state is PowerState.OPERATION_ENABLED
     assert d.power.transitions[-5:] == [14, 15, 2, 3, 4]
@@ -187,7 +187,7 @@ def test_a_drive_left_in_quick_stop_is_re_armed(make_rig) -> None:
     rig.link.arm(ARM_S)
     rig.cycles(5)
     rig.link.disarm()
-    assert wait_until(lambda: d.nmt == NMT_PRE_OPERATIONAL)
+    wait_until(lambda: d.nmt == NMT_PRE_OPERATIONAL, "d.nmt == NMT_PRE_OPERATIONAL")
     assert d.power.state is PowerState.QUICK_STOP_ACTIVE
     rig.link.arm(ARM_S)
     assert d.power.state is PowerState.OPERATION_ENABLED
@@ -234,13 +234,14 @@ def test_a_drive_still_reacting_to_its_fault_is_reset_once_in_fault(make_rig,
     by the standard, so the link waits for FAULT before the rising edge of bit 7."""
     rig = make_rig()
     d = rig.drives[0]
-    assert wait_until(lambda: d.nmt == NMT_PRE_OPERATIONAL)
+    wait_until(lambda: d.nmt == NMT_PRE_OPERATIONAL, "d.nmt == NMT_PRE_OPERATIONAL")
     done = d.power.reaction_done
     t_end: list[float] = []
     monkeypatch.setattr(d.power, "reaction_done",
                         lambda: done() if t_end and time.monotonic() >= t_end[0] else None)
     d.inject_fault(0x5530)
-    assert wait_until(lambda: d.power.state is PowerState.FAULT_REACTION_ACTIVE)
+    wait_until(lambda: d.power.state is PowerState.FAULT_REACTION_ACTIVE,
+               "d.power.state is PowerState.FAULT_REACTION_ACTIVE")
     t_end.append(time.monotonic() + 0.2)
     rig.link.arm(ARM_S)
     assert d.power.state is PowerState.OPERATION_ENABLED
@@ -270,7 +271,7 @@ def test_sync_stopped_trips_the_drive_and_the_sample_names_it(make_rig) -> None:
     assert d.power.output_on and d.power.state is PowerState.OPERATION_ENABLED
     assert d.emcy_sent == []
     # No SYNC for > 300 ms; the deadline is this test's patience, not the drive's timing.
-    assert wait_until(lambda: d.power.state is PowerState.FAULT, timeout=10.0)
+    wait_until(lambda: d.power.state is PowerState.FAULT, "d.power.state is PowerState.FAULT")
     s = last_fault(cycles_until(rig, has_fault))
     assert s.fault[0] == "DriveFault" and "EMCY 0x8700" in s.fault[1]
     assert not s.enabled and d.output_current() == 0.0

@@ -19,7 +19,7 @@ import pytest
 from canopen.profiles.p402 import BaseNode402
 
 from drive_emulator.cia402 import DEFAULT_EDS, Cia402Config, Cia402Drive
-from tests.cia402_rig import wait_until
+from tests.harness import wait_until
 
 SYNC_S = 0.005
 
@@ -118,9 +118,10 @@ def test_a_lost_master_heartbeat_is_an_emcy_the_master_sees_reset_on_its_return(
     # Master 127, 1.5 s: the checks after the reset must come before the next timeout.
     node.sdo[0x1016][1].raw = 127 << 16 | 1500
     network.send_message(0x77F, b"\x05")
-    assert wait_until(lambda: [e.code for e in node.emcy.active] == [0x8130], 10.0)
+    wait_until(lambda: [e.code for e in node.emcy.active] == [0x8130],
+               "[e.code for e in node.emcy.active] == [0x8130]")
     assert node.emcy.active[0].register == 0x10 and node.sdo[0x1001].raw == 0x10
     assert drive.power.state.value == "SWITCH ON DISABLED"
     network.send_message(0x77F, b"\x05")
-    assert wait_until(lambda: node.emcy.log[-1].code == 0x0000, 10.0)
+    wait_until(lambda: node.emcy.log[-1].code == 0x0000, "node.emcy.log[-1].code == 0x0000")
     assert node.emcy.active == [] and node.sdo[0x1001].raw == 0

@@ -80,7 +80,7 @@ def test_the_refusals_say_what_would_be_taken() -> None:
     # The ends of the UNSIGNED32 range are values to decode, refused for what they say.
     with pytest.raises(UnitError, match="unit code 0x00"):
         position_unit(0)
-    with pytest.raises(UnitError, match="bits 7..0"):
+    with pytest.raises(UnitError, match=r"bits 7\.\.0"):
         velocity_unit(0xFFFFFFFF)
     with pytest.raises(UnitError, match="not an UNSIGNED32"):
         velocity_unit(-1)

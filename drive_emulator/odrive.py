@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import can
 
-from drive_emulator.odrive_state import ODriveParams, ODriveState
+from drive_emulator.odrive_state import CONTROLLER_PERIOD, ODriveParams, ODriveState
 from drive_emulator.plant_clock import PlantClock
 from sarcd.frames.odrive import odrive_protocol
 from sarcd.plant.encoder import position_from_counts
@@ -85,10 +85,18 @@ class ODriveAxis:
         self.periods = {k: v * 1e-3 for k, v in periods.items() if v > 0.0}
         self.next_due = dict.fromkeys(self.periods, 0.0)
         self._handlers: dict[str, Callable[[dict[str, float]], None]] = {
-            "Set_Axis_State": lambda v: self.axis.request_state(int(v["Axis_Requested_State"])),
+            "Set_Axis_State": lambda v: self.axis.request_state(int(v["Axis_Requested_State"]),
+                                                                self.position()),
             "Set_Controller_Mode": lambda v: self.axis.set_controller_mode(
                 int(v["Control_Mode"]), int(v["Input_Mode"])),
             "Set_Input_Torque": lambda v: self.axis.set_input_torque(v["Input_Torque"]),
+            "Set_Input_Pos": lambda v: self.axis.set_input_pos(v["Input_Pos"], v["Vel_FF"],
+                                                               v["Torque_FF"]),
+            "Set_Input_Vel": lambda v: self.axis.set_input_vel(v["Input_Vel"],
+                                                               v["Input_Torque_FF"]),
+            "Set_Pos_Gain": lambda v: self.axis.set_pos_gain(v["Pos_Gain"]),
+            "Set_Vel_Gains": lambda v: self.axis.set_vel_gains(v["Vel_Gain"],
+                                                               v["Vel_Integrator_Gain"]),
             "Set_Limits": lambda v: self.axis.set_limits(v["Velocity_Limit"], v["Current_Limit"]),
             "Clear_Errors": lambda v: self.axis.clear_errors(),
             "Estop": lambda v: self.axis.estop(),
@@ -114,7 +122,13 @@ class ODriveAxis:
         return self.axis.iq_setpoint(self.velocity())
 
     def advance_to(self, now: float) -> None:
-        self.plant_clock.advance_to(now, self.output_current)
+        if self.axis.closes_velocity_loop:  # a controller with state: stepped at its period
+            self.plant_clock.advance_to(now, self._controller_current, CONTROLLER_PERIOD)
+        else:
+            self.plant_clock.advance_to(now, self.output_current)
+
+    def _controller_current(self) -> float:
+        return self.axis.control(self.position(), self.velocity()) / self.axis.p.torque_constant
 
     # -- frames ------------------------------------------------------------------------------
     def handle(self, msg: can.Message, now: float) -> None:

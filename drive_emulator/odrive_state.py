@@ -8,8 +8,16 @@ Controller reference, and ``can_simple.cpp``):
   for any other state is refused: the axis drops to IDLE with procedure result INVALID_STATE.
   UNDEFINED is "no request", as in the firmware, and changes nothing.
 - Arming (CLOSED_LOOP_CONTROL) with an error active is refused: the axis stays IDLE with
-  procedure result DISARMED and its disarm reason kept. Arming in a control or input mode other
-  than TORQUE_CONTROL + PASSTHROUGH is refused with INVALID_STATE: those modes are not emulated.
+  procedure result DISARMED and its disarm reason kept. TORQUE_CONTROL, VELOCITY_CONTROL and
+  POSITION_CONTROL are emulated with the PASSTHROUGH input mode; arming in another input mode
+  (the ramps, the filter, the trapezoidal trajectory, mirroring) or control mode is refused with
+  INVALID_STATE. Arming sets the position set-point to the position: the axis holds where it is.
+- The cascade of ``Controller::update`` (controller.cpp): velocity set-point = input_vel +
+  pos_gain (input_pos - pos) in POSITION_CONTROL, clamped to vel_limit (enable_vel_limit); torque =
+  input_torque + vel_gain (set-point - vel) + the velocity integrator in VELOCITY_CONTROL and
+  above. The integrator takes vel_integrator_gain x dt x the velocity error each controller
+  period (8 kHz), and decays by 0.99 instead while the torque is at its limit; in
+  TORQUE_CONTROL it is zero.
 - An error while armed (watchdog, Estop, an injected one) disarms the axis to IDLE, sets the
   bits in active_errors and disarm_reason, and the procedure result to DISARMED. Clear_Errors
   clears both. The heartbeat's Axis_Error is active_errors | disarm_reason.
@@ -30,7 +38,8 @@ from sarcd.schema import option
 
 # ODrive.Axis.AxisState, ODrive.Controller.ControlMode/InputMode, ODrive.ProcedureResult
 UNDEFINED, IDLE, CLOSED_LOOP_CONTROL = 0, 1, 8
-TORQUE_CONTROL, POSITION_CONTROL, PASSTHROUGH = 1, 3, 1
+TORQUE_CONTROL, VELOCITY_CONTROL, POSITION_CONTROL, PASSTHROUGH = 1, 2, 3, 1
+CONTROLLER_PERIOD = 1.0 / 8000.0  # s: the firmware's current_meas_period, its controller's dt
 SUCCESS, BUSY, CANCELLED, DISARMED, INVALID_STATE = 0, 1, 2, 3, 13
 # ODrive.Error bits
 DRV_FAULT = 0x20
@@ -49,14 +58,26 @@ class ODriveParams:
     vel_limit: float = option(10.0, unit="rev/s", gt=0.0,
                               doc="controller.config.vel_limit at boot (Set_Limits changes it)")
     vel_gain: float = option(1.0 / 6.0, unit="Nm/(rev/s)", gt=0.0,
-                             doc="controller.config.vel_gain: the slope of the torque-mode "
-                                 "velocity limit")
+                             doc="controller.config.vel_gain at boot: the velocity loop's gain "
+                                 "and the slope of the torque-mode velocity limit "
+                                 "(Set_Vel_Gains changes it)")
+    pos_gain: float = option(20.0, unit="(rev/s)/rev", ge=0.0,
+                             doc="controller.config.pos_gain at boot (Set_Pos_Gain changes it)")
+    vel_integrator_gain: float = option(1.0 / 3.0, unit="Nm/rev", ge=0.0,
+                                        doc="controller.config.vel_integrator_gain at boot, Nm "
+                                            "per (rev/s) per s (Set_Vel_Gains changes it)")
+    enable_vel_limit: bool = option(True, doc="controller.config.enable_vel_limit: clamp the "
+                                              "velocity set-point to vel_limit")
     enable_torque_mode_vel_limit: bool = option(
         True, doc="controller.config.enable_torque_mode_vel_limit: clamp torque near vel_limit")
     enable_watchdog: bool = option(False, doc="axis.config.enable_watchdog (off, as shipped)")
     watchdog_timeout: float = option(0.1, unit="s", gt=0.0, le=60.0,
                                      doc="axis.config.watchdog_timeout: no message to the axis "
                                          "for this long while armed disarms it")
+
+
+def _finite(x: float) -> float:
+    return x if math.isfinite(x) else 0.0  # a NaN would pass every clamp
 
 
 def _clamp(x: float, lo: float, hi: float) -> float:
@@ -75,6 +96,12 @@ class ODriveState:
         self.active_errors = 0
         self.disarm_reason = 0
         self.input_torque = 0.0
+        self.input_pos = 0.0  # rev
+        self.input_vel = 0.0  # rev/s
+        self.vel_integrator = 0.0  # Nm
+        self.torque = 0.0  # Nm: the velocity loop's last output
+        self.pos_gain, self.vel_gain = p.pos_gain, p.vel_gain
+        self.vel_integrator_gain = p.vel_integrator_gain
         self.vel_limit = p.vel_limit
         self.current_limit = p.current_limit
         self.last_feed = now
@@ -92,7 +119,15 @@ class ODriveState:
     def feed(self, now: float) -> None:
         self.last_feed = now
 
-    def request_state(self, requested: int) -> None:
+    @property
+    def closes_velocity_loop(self) -> bool:
+        """Armed in VELOCITY_CONTROL or POSITION_CONTROL: a controller with state, stepped at
+        its own period."""
+        return self.armed and self.control_mode >= VELOCITY_CONTROL
+
+    def request_state(self, requested: int, pos: float = 0.0) -> None:
+        """``pos``: the position estimate (rev), where an axis armed in position control
+        holds."""
         if requested == UNDEFINED:
             return
         if requested == IDLE:
@@ -107,10 +142,12 @@ class ODriveState:
             return
         if self.axis_error:
             self._refuse(DISARMED)
-        elif (self.control_mode, self.input_mode) != (TORQUE_CONTROL, PASSTHROUGH):
+        elif self.control_mode not in (TORQUE_CONTROL, VELOCITY_CONTROL, POSITION_CONTROL) or \
+                self.input_mode != PASSTHROUGH:
             self._refuse(INVALID_STATE)
         else:
             self.state, self.procedure_result = CLOSED_LOOP_CONTROL, BUSY
+            self.input_pos, self.vel_integrator, self.torque = pos, 0.0, 0.0
 
     def _refuse(self, result: int) -> None:
         self.state, self.procedure_result = IDLE, result
@@ -120,7 +157,25 @@ class ODriveState:
         self.control_mode, self.input_mode = control_mode, input_mode
 
     def set_input_torque(self, torque: float) -> None:
-        self.input_torque = torque if math.isfinite(torque) else 0.0  # NaN would pass clamps
+        self.input_torque = _finite(torque)
+
+    def set_input_pos(self, pos: float, vel_ff: float, torque_ff: float) -> None:
+        # A NaN position would make every later set-point NaN: the firmware takes it, an
+        # emulator that cannot be trusted with it holds the last one.
+        if math.isfinite(pos):
+            self.input_pos = pos
+        self.input_vel, self.input_torque = _finite(vel_ff), _finite(torque_ff)
+
+    def set_input_vel(self, vel: float, torque_ff: float) -> None:
+        self.input_vel, self.input_torque = _finite(vel), _finite(torque_ff)
+
+    def set_pos_gain(self, gain: float) -> None:
+        if math.isfinite(gain):
+            self.pos_gain = gain
+
+    def set_vel_gains(self, gain: float, integrator_gain: float) -> None:
+        if math.isfinite(gain) and math.isfinite(integrator_gain):
+            self.vel_gain, self.vel_integrator_gain = gain, integrator_gain
 
     def set_limits(self, vel_limit: float, current_limit: float) -> None:
         # A NaN limit would disable the clamps (every comparison with it is false): kept out.
@@ -150,16 +205,38 @@ class ODriveState:
             self.fail(WATCHDOG_TIMER_EXPIRED)
 
     def torque_setpoint(self, vel: float) -> float:
-        """The torque the controller asks for (Nm) at velocity ``vel`` (rev/s), limits applied;
-        zero unless armed."""
+        """The torque the controller asks for (Nm) at velocity ``vel`` (rev/s), limits
+        applied; zero unless armed. In VELOCITY_CONTROL and above, the velocity loop's last
+        output (``control``)."""
         if not self.armed:
             return 0.0
+        if self.control_mode >= VELOCITY_CONTROL:
+            return self.torque
         t = self.input_torque
         if self.p.enable_torque_mode_vel_limit:
-            g = self.p.vel_gain
+            g = self.vel_gain
             t = _clamp(t, (-self.vel_limit - vel) * g, (self.vel_limit - vel) * g)
-        kt = self.p.torque_constant
-        return _clamp(t, -self.current_limit * kt, self.current_limit * kt)
+        limit = self.current_limit * self.p.torque_constant
+        return _clamp(t, -limit, limit)
+
+    def control(self, pos: float, vel: float, dt: float = CONTROLLER_PERIOD) -> float:
+        """One controller period in VELOCITY_CONTROL or POSITION_CONTROL at position ``pos``
+        (rev) and velocity ``vel``: the torque (Nm), the integrator advanced."""
+        vel_des = self.input_vel
+        if self.control_mode >= POSITION_CONTROL:
+            vel_des += self.pos_gain * (self.input_pos - pos)
+        if self.p.enable_vel_limit:
+            vel_des = _clamp(vel_des, -self.vel_limit, self.vel_limit)
+        v_err = vel_des - vel
+        t = self.input_torque + self.vel_gain * v_err + self.vel_integrator
+        limit = self.current_limit * self.p.torque_constant
+        if abs(t) > limit:
+            t = _clamp(t, -limit, limit)
+            self.vel_integrator *= 0.99  # the firmware's anti-windup
+        else:
+            self.vel_integrator += self.vel_integrator_gain * dt * v_err
+        self.torque = t
+        return t
 
     def iq_setpoint(self, vel: float) -> float:
         """The q-axis current for the motor (A)."""

@@ -33,7 +33,10 @@ class PlantClock:
         self.t: float | None = None
         self.dropped_s = 0.0
 
-    def advance_to(self, now: float, current: Callable[[], float]) -> None:
+    def advance_to(self, now: float, current: Callable[[], float],
+                   period: float | None = None) -> None:
+        """``period``: a drive controller's own (ODrive's 8 kHz velocity loop), ``current``
+        then called once per period of the interval, each held for its part."""
         if self.t is None:
             self.t = now
             return
@@ -46,5 +49,10 @@ class PlantClock:
             log.warning("plant %.3f s behind the clock (the process was starved): %.3f s of "
                         "it dropped, %.3f s in all", dt, dt - self.max_catch_up, self.dropped_s)
             dt = self.max_catch_up
-        self.plant.advance(dt, current())
+        if period is None:
+            self.plant.advance(dt, current())
+        else:
+            n = max(1, round(dt / period))
+            for _ in range(n):
+                self.plant.advance(dt / n, current())
         self.t = now

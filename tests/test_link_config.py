@@ -66,10 +66,11 @@ def test_receive_filters_follow_the_profile() -> None:
     # SYNC and RPDO (another master's), EMCY, both TPDOs, SDO replies, the drive's heartbeat.
     assert receive_ids(link_frames(cia)) == [0x080, 0x085, 0x185, 0x205, 0x285, 0x585, 0x705]
     od = load({"link": {"kind": "odrive"}, "bus": {"node_id": 5}})
-    # Heartbeat and estimates; Set_Axis_State, Set_Controller_Mode and Set_Input_Torque from
-    # another host (a conflict).
+    # Heartbeat and estimates; Set_Axis_State, Set_Controller_Mode, Set_Input_Pos,
+    # Set_Input_Vel and Set_Input_Torque from another host (a conflict).
     assert receive_ids(link_frames(od)) == [5 << 5 | 0x01, 5 << 5 | 0x07, 5 << 5 | 0x09,
-                                            5 << 5 | 0x0B, 5 << 5 | 0x0E]
+                                            5 << 5 | 0x0B, 5 << 5 | 0x0C, 5 << 5 | 0x0D,
+                                            5 << 5 | 0x0E]
 
 
 def test_bus_load_counts_the_profile_frames_and_our_telemetry() -> None:

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import asyncio
 import time
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
 
 import can
 import pytest
@@ -19,12 +21,22 @@ from odrive_can.utils import get_dbc  # noqa: E402
 THEIR_DBC = get_dbc()  # odrive-cansimple-0.6.10.dbc, as published by ODrive
 
 
-async def _arm_drive_and_starve(channel: str) -> dict[str, object]:
+@asynccontextmanager
+async def client(channel: str) -> AsyncIterator[odrive_can.ODriveCAN]:
+    """The published client on axis 0, started; stopped and its bus closed after."""
     bus = can.Bus(interface="virtual", channel=channel)
     drv = odrive_can.ODriveCAN(axis_id=0, can_bus=bus)
-    out: dict[str, object] = {}
     await drv.start()
     try:
+        yield drv
+    finally:
+        drv.stop()
+        bus.shutdown()
+
+
+async def _arm_drive_and_starve(channel: str) -> dict[str, object]:
+    out: dict[str, object] = {}
+    async with client(channel) as drv:
         drv.check_errors()
         drv.clear_errors()
         drv.set_controller_mode("TORQUE_CONTROL", "PASSTHROUGH")
@@ -49,9 +61,6 @@ async def _arm_drive_and_starve(channel: str) -> dict[str, object]:
             out["error"] = None
         except DriveError as exc:
             out["error"] = str(exc)
-    finally:
-        drv.stop()
-        bus.shutdown()
     return out
 
 
@@ -117,3 +126,57 @@ def test_odrive_dbc_through_cantools_reads_node_1():
     assert est["Vel_Estimate"] > 0.0
     assert err["Active_Errors"] == "ESTOP_REQUESTED"
     assert err["Disarm_Reason"] == "ESTOP_REQUESTED"
+
+
+async def _position_then_velocity(channel: str) -> dict[str, object]:
+    out: dict[str, object] = {}
+    async with client(channel) as drv:
+        drv.clear_errors()
+        drv.set_controller_mode("POSITION_CONTROL", "PASSTHROUGH")  # most hosts' use
+        await drv.set_axis_state("CLOSED_LOOP_CONTROL")
+        # Gains for this motor (the firmware's defaults suit a small one: against the
+        # plant's 17.5 A/(rad/s) of damping its integrator needs some 15 s to reach 0.1 rev/s).
+        drv.set_vel_gains(2.0, 10.0)
+        start = (await drv.get_encoder_estimates())["Pos_Estimate"]
+        out["start"] = start
+        drv.set_input_pos(start + 0.5)
+        # Until settled at the set-point: the drive's own loop does the work, however long
+        # this machine takes to run it.
+        t0 = time.monotonic()
+        est = await drv.get_encoder_estimates()
+        while time.monotonic() - t0 < 30.0:
+            await asyncio.sleep(0.05)
+            est = await drv.get_encoder_estimates()
+            if abs(est["Pos_Estimate"] - start - 0.5) < 2e-3 and abs(est["Vel_Estimate"]) < 0.02:
+                break
+        out["settled"] = est
+        out["state"] = str(drv.axis_state)
+        drv.set_controller_mode("VELOCITY_CONTROL", "PASSTHROUGH")
+        drv.set_input_vel(0.1)
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 30.0:
+            await asyncio.sleep(0.05)
+            est = await drv.get_encoder_estimates()
+            if abs(est["Vel_Estimate"] - 0.1) < 0.005:
+                break
+        out["running"] = est
+        drv.set_axis_state_no_wait("IDLE")
+    return out
+
+
+def test_odrive_can_client_holds_a_position_and_a_velocity_through_the_drive_s_loops():
+    """ODrive's position and velocity control (the firmware's cascade, emulated at 8 kHz):
+    the published client sets a position 0.5 rev away, the axis gets there and stops against
+    its stick-slip friction; then a velocity of 0.1 rev/s (the paper's speeds)."""
+    ch = new_channel()
+    with odrives(ch, cfg=odrive_config(heartbeat_ms=20.0, encoder_ms=0.0)) as axes:
+        out = asyncio.run(_position_then_velocity(ch))
+        axis = axes[0]
+    assert out["state"] == "CLOSED_LOOP_CONTROL"
+    settled = out["settled"]
+    assert settled["Pos_Estimate"] - out["start"] == pytest.approx(0.5, abs=2e-3), out
+    assert abs(settled["Vel_Estimate"]) < 0.02, out
+    assert out["running"]["Vel_Estimate"] == pytest.approx(0.1, abs=0.005), out
+    assert axis.counts["Set_Input_Pos"] == 1 and axis.counts["Set_Input_Vel"] == 1
+    assert axis.counts["Set_Vel_Gains"] == 1 and axis.axis.vel_gain == 2.0
+    assert axis.axis.refusals == 0

@@ -16,6 +16,8 @@ OURS = cantools.database.load_file(str(DBC_PATH))
 REQUIRED = ("Heartbeat", "Estop", "Get_Error", "Set_Axis_State", "Get_Encoder_Estimates",
             "Set_Controller_Mode", "Set_Input_Torque", "Set_Limits", "Get_Iq", "Clear_Errors",
             "Get_Torques")
+# A host's position and velocity control (the emulated ODrive serves them).
+CONTROL = ("Set_Input_Pos", "Set_Input_Vel", "Set_Pos_Gain", "Set_Vel_Gains")
 
 
 def test_the_issue_s_messages_are_all_there_with_their_value_tables():
@@ -45,7 +47,7 @@ def test_frames_decode_with_node_and_request():
     assert p.decode_frame(2 << 5 | 0x09, b"", is_remote=True) == \
         ("Get_Encoder_Estimates", 2, None)
     with pytest.raises(ValueError, match="unknown_id"):
-        p.decode_frame(0x0C, b"\0" * 8)  # Set_Input_Pos: not in our DBC
+        p.decode_frame(0x10, b"\0" * 8)  # 0x010: not in our DBC (nor in ODrive's)
     with pytest.raises(ValueError, match="wrong_length"):
         p.decode_frame(0x01, b"\0" * 4)
 
@@ -67,14 +69,19 @@ def test_codec_matches_cantools_on_every_message(data):
     for m in OURS.messages:
         values = {}
         for s in m.signals:
-            values[s.name] = data.draw(f32 if s.is_float else
-                                       st.integers(0, (1 << s.length) - 1))
+            if s.is_float:
+                values[s.name] = data.draw(f32)
+            else:  # a whole number of steps (Set_Input_Pos's feed-forwards: 0.001)
+                lo, hi = (-(1 << s.length - 1), (1 << s.length - 1) - 1) if s.is_signed \
+                    else (0, (1 << s.length) - 1)
+                raw = data.draw(st.integers(lo, hi))
+                values[s.name] = raw if s.scale == 1 else raw * s.scale
         ours = p[m.name].encode(values)
-        assert ours == m.encode(values, scaling=False, strict=False)
+        assert ours == m.encode(values, strict=False)
         back = p[m.name].decode(ours)
-        assert back == m.decode(ours, decode_choices=False, scaling=False)
+        assert back == m.decode(ours, decode_choices=False)
         for k, v in values.items():
-            assert back[k] == v
+            assert back[k] == pytest.approx(v, abs=1e-12)
 
 
 def test_decode_rejects_a_wrong_length_and_encode_an_unfit_integer():
@@ -90,12 +97,25 @@ def test_a_float_nan_round_trips_as_nan():
     assert math.isnan(struct.unpack("<f", data[:4])[0])
 
 
-def test_a_scaled_signal_is_refused(tmp_path):
-    text = DBC_PATH.read_text().replace('Identify : 0|8@1+ (1,0)', 'Identify : 0|8@1+ (2,0)')
-    bad = tmp_path / "bad.dbc"
-    bad.write_text(text)
-    with pytest.raises(ValueError, match=r"Clear_Errors\.Identify"):
-        ODriveProtocol(bad)
+def test_a_scaled_float_or_a_big_endian_signal_is_refused(tmp_path):
+    for old, new, where in (
+            ('Input_Torque : 0|32@1- (1,0)', 'Input_Torque : 0|32@1- (2,0)',
+             r"Set_Input_Torque\.Input_Torque"),
+            ('Identify : 0|8@1+ (1,0)', 'Identify : 7|8@0+ (1,0)', r"Clear_Errors\.Identify")):
+        bad = tmp_path / "bad.dbc"
+        bad.write_text(DBC_PATH.read_text().replace(old, new))
+        with pytest.raises(ValueError, match=where):
+            ODriveProtocol(bad)
+
+
+def test_a_feed_forward_is_rounded_to_its_step():
+    m = odrive_protocol()["Set_Input_Pos"]
+    data = m.encode({"Input_Pos": 1.5, "Vel_FF": -0.0124, "Torque_FF": 0.0006})
+    assert struct.unpack("<fhh", data) == (1.5, -12, 1)
+    assert m.decode(data) == {"Input_Pos": 1.5, "Vel_FF": pytest.approx(-0.012),
+                              "Torque_FF": pytest.approx(0.001)}
+    with pytest.raises(ValueError, match="Vel_FF is not finite"):
+        m.encode({"Input_Pos": 0.0, "Vel_FF": math.nan, "Torque_FF": 0.0})
 
 
 # -- against ODrive's published DBC (shipped in the odrive-can package) --------------------------
@@ -114,7 +134,7 @@ def test_our_dbc_agrees_with_odrive_s_on_every_shared_message(node):
     theirs = {_strip_axis(m.name): m for m in _theirs().messages
               if m.name.startswith(f"Axis{node}_")}
     shared = [m for m in OURS.messages if m.name in theirs]
-    assert {m.name for m in shared} == set(REQUIRED)  # ODrive's DBC has every one of ours
+    assert {m.name for m in shared} == set(REQUIRED + CONTROL)  # ODrive's has all of ours
     compared = 0
     for ours in shared:
         t = theirs[ours.name]
@@ -128,7 +148,9 @@ def test_our_dbc_agrees_with_odrive_s_on_every_shared_message(node):
             assert (ts.is_float, ts.scale, ts.offset) == (s.is_float, s.scale, s.offset), where
             if not s.is_float:
                 assert ts.is_signed == s.is_signed, where
-            assert (ts.unit or "") == (s.unit or ""), where
+            # ODrive's footnote on the feed-forwards' unit (its scale is a setting, 0.001 by
+            # default, as here) is theirs alone.
+            assert (ts.unit or "").split(" (default)")[0] == (s.unit or ""), where
             if ts.choices:
                 assert {int(k): str(v) for k, v in ts.choices.items()} == \
                        {int(k): str(v) for k, v in s.choices.items()}, where

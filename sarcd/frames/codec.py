@@ -92,8 +92,9 @@ class MessageLayout:
                         for s in signals]
 
     def encode(self, values: Mapping[str, float]) -> bytes:
-        """Pack; every signal must be given. ``checked``: physical values, finite and in
-        their DBC range; otherwise raw ones, an integer exact."""
+        """Pack physical values; every signal must be given. ``checked``: finite and in their
+        DBC range; otherwise an unscaled integer must be exact, a scaled one is rounded to its
+        step."""
         word = 0
         checked = self.checked
         for s, name, start, mask, raw_min, raw_max, is_float, scale, offset, lo, hi \
@@ -112,10 +113,14 @@ class MessageLayout:
                     raise FrameError("encode", f"{self.name}.{name}={v} outside "
                                                f"[{s.minimum}, {s.maximum}]")
                 raw = round((v - offset) / scale)
-            else:
+            elif scale == 1 and offset == 0:
                 raw = int(v)
                 if raw != v:
                     raise FrameError("encode", f"{self.name}.{name}={v} is not an integer")
+            else:  # a scaled integer (ODrive's feed-forwards): the nearest step
+                if not math.isfinite(v):
+                    raise FrameError("encode", f"{self.name}.{name} is not finite: {v}")
+                raw = round((v - offset) / scale)
             if not raw_min <= raw <= raw_max:
                 raise FrameError("encode", f"{self.name}.{name}={v} does not fit "
                                            f"{s.length} {'signed' if s.signed else 'unsigned'}"

@@ -4,7 +4,7 @@ The DBC holds node 0's messages; node N's frame ID is that ID + (N << 5) (``node
 cmd_id``). The codec is ``sarcd.frames.codec``'s, as for sarcd's own DBC;
 ``tests/test_odrive_protocol.py`` proves it identical to cantools. Unlike the native DBC, most
 signals here are IEEE-754 float32, and values are not range-checked: the firmware takes any
-float.
+float. Set_Input_Pos's feed-forwards are int16 in steps of 0.001, rounded to the step.
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ class Message(MessageLayout):
 
 
 def _supported(s: Signal) -> bool:
-    return s.scale == 1 and s.offset == 0 and (s.length == 32 if s.is_float else not s.is_signed)
+    return s.length == 32 and s.scale == 1 and s.offset == 0 if s.is_float else True
 
 
 class ODriveProtocol:
@@ -43,7 +43,7 @@ class ODriveProtocol:
     def __init__(self, dbc_path: str | Path = DBC_PATH) -> None:
         self.dbc_path = Path(dbc_path)
         self.db, messages = read_dbc(dbc_path, _supported,
-                                     "little-endian float32 and unscaled unsigned signals")
+                                     "little-endian unscaled float32 and integer signals")
         self.messages: dict[str, Message] = {}
         for m, sigs in messages:
             if m.frame_id > CMD_MASK:

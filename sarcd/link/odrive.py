@@ -45,7 +45,8 @@ TURN = 2.0 * math.pi
 IDLE, CLOSED_LOOP_CONTROL = 1, 8
 TORQUE_CONTROL, PASSTHROUGH = 1, 1
 # What only the one controller of an axis sends: from anyone else, a second controller.
-CONTROL_FRAMES = ("Set_Input_Torque", "Set_Axis_State", "Set_Controller_Mode")
+CONTROL_FRAMES = ("Set_Input_Torque", "Set_Axis_State", "Set_Controller_Mode", "Set_Input_Pos",
+                  "Set_Input_Vel")
 _FEED_PERIOD = 0.02  # s between zero-torque frames while bring-up waits (feeds the watchdog)
 # A receive stamp older than this, or from the future (the wall clock stepped, or a bus with
 # no stamps of its own), is not believed: the time of reading stands in.

@@ -211,42 +211,68 @@ def test_bring_up_fails_fast_on_an_axis_error_that_clear_errors_does_not_clear()
     assert refusals == 1
 
 
-def test_bring_up_refuses_a_stream_slower_than_encoder_ms_naming_the_drive_setting():
-    """ODrive's firmware streams estimates every 10 ms unless told otherwise: a loop set for
-    1 ms would miss nine in ten and end in FeedbackLost. The bring-up measures the stream."""
+def refused_bring_up(drive: object, cfg: ODriveLinkConfig, timeout: float) -> LinkError:
+    """Node 0's bring-up against a drive so configured: the BringUp refusal it must end in."""
     ch = new_channel()
-    with odrives(ch, (0,), odrive_config(encoder_ms=10.0, heartbeat_ms=20.0)):
+    with odrives(ch, (0,), drive):
         bus = can.Bus(interface="virtual", channel=ch)
-        link = ODriveLink(bus, (0,), replace(link_config("streamed"), encoder_ms=1.0))
+        link = ODriveLink(bus, (0,), cfg)
         try:
             with pytest.raises(LinkError) as exc:
-                link.arm(timeout=PATIENCE_S)
+                link.arm(timeout=timeout)
         finally:
             link.disarm()
             bus.shutdown()
     assert (exc.value.node, exc.value.kind) == (0, "BringUp") and not link.armed
-    m = re.match(r"Get_Encoder_Estimates every ([0-9.]+) ms \(median of 10\), but "
-                 r"link.encoder_ms is 1: set the drive's axis.config.can.encoder_msg_rate_ms",
-                 exc.value.detail)
-    assert m, exc.value.detail
+    return exc.value
+
+
+def test_bring_up_refuses_a_stream_slower_than_encoder_ms_naming_the_drive_setting():
+    """ODrive's firmware streams estimates every 10 ms unless told otherwise: a loop set for
+    1 ms would miss nine in ten and end in FeedbackLost. The bring-up measures the stream."""
+    err = refused_bring_up(odrive_config(encoder_ms=10.0, heartbeat_ms=20.0),
+                           replace(link_config("streamed"), encoder_ms=1.0), PATIENCE_S)
+    m = re.fullmatch(r"Get_Encoder_Estimates every ([0-9.]+) ms \(median of 10\), but "
+                     r"link.encoder_ms is 1: set the drive's axis.config.can.encoder_msg_rate_ms "
+                     r"to it \(the firmware's default is 10\) or link.encoder_ms to the drive's",
+                     err.detail)
+    assert m, err.detail
     # The median of ten intervals: a few late ones on a loaded machine do not move it far.
     assert 9.0 <= float(m.group(1)) < 40.0
 
 
 def test_bring_up_with_no_stream_names_the_setting_that_is_off():
+    err = refused_bring_up(odrive_config(encoder_ms=0.0, heartbeat_ms=20.0),
+                           link_config("streamed"), 1.0)
+    assert err.detail == (
+        "only 0 Get_Encoder_Estimates between CLOSED_LOOP_CONTROL and the end of the bring-up "
+        "(11 measure the stream): is the drive's axis.config.can.encoder_msg_rate_ms 0 (off)? "
+        "Set it to link.encoder_ms (2) or use sampling: rtr")
+
+
+def test_a_stream_up_to_4x_slower_arms_and_the_wait_feeds_only_zero_torque():
+    """6 ms estimates for a link set to 2 ms: let through (it costs samples, each held and
+    counted). The measurement takes over 60 ms, so the watchdog is fed meanwhile: zero
+    torque only, before the law's first command."""
     ch = new_channel()
-    with odrives(ch, (0,), odrive_config(encoder_ms=0.0, heartbeat_ms=20.0)):
+    with odrives(ch, (0,), odrive_config(encoder_ms=6.0, heartbeat_ms=20.0)) as axes:
+        spy = can.Bus(interface="virtual", channel=ch)
         bus = can.Bus(interface="virtual", channel=ch)
-        link = ODriveLink(bus, (0,), link_config("streamed"))
+        link = ODriveLink(bus, (0,), link_config("streamed", heartbeat_timeout=HB_TIMEOUT_S))
         try:
-            with pytest.raises(LinkError) as exc:
-                link.arm(timeout=1.0)
+            link.arm(timeout=PATIENCE_S)
+            armed = link.armed
+            torques = []
+            while (m := spy.recv(timeout=0)) is not None:
+                if m.arbitration_id == PROTO.frame_id("Set_Input_Torque", 0):
+                    torques.append(PROTO["Set_Input_Torque"].decode(bytes(m.data))["Input_Torque"])
+            state = axes[0].axis.state
         finally:
             link.disarm()
             bus.shutdown()
-    assert (exc.value.node, exc.value.kind) == (0, "BringUp") and not link.armed
-    assert exc.value.detail.startswith("only 0 Get_Encoder_Estimates between CLOSED_LOOP_CONTROL")
-    assert "encoder_msg_rate_ms 0 (off)" in exc.value.detail
+            spy.shutdown()
+    assert armed and state == CLOSED_LOOP_CONTROL
+    assert len(torques) >= 3 and set(torques) == {0.0}, torques  # the request, and feeds
 
 
 @contextmanager
@@ -431,7 +457,9 @@ def test_a_non_finite_current_sends_zero_torque():
 @pytest.mark.parametrize("name,values", [
     ("Set_Input_Torque", {"Input_Torque": 0.1}),
     ("Set_Axis_State", {"Axis_Requested_State": IDLE}),
-    ("Set_Controller_Mode", {"Control_Mode": 2, "Input_Mode": 1})])
+    ("Set_Controller_Mode", {"Control_Mode": 2, "Input_Mode": 1}),
+    ("Set_Input_Pos", {"Input_Pos": 1.0, "Vel_FF": 0.0, "Torque_FF": 0.0}),
+    ("Set_Input_Vel", {"Input_Vel": 1.0, "Input_Torque_FF": 0.0})])
 def test_another_hosts_control_frame_on_our_node_is_a_conflict(name, values):
     ch = new_channel()
     with _armed(ch, "streamed") as (link, _axis):

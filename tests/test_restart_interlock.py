@@ -9,7 +9,10 @@ import configparser
 import json
 import os
 import signal
+import socket
+import time
 from dataclasses import replace
+from datetime import datetime
 from pathlib import Path
 
 import pytest
@@ -18,7 +21,7 @@ from drive_emulator.config import DriveParams, EmulatorConfig
 from drive_emulator.faults import FaultConfig
 from sarcd.cli import daemon as cli
 from sarcd.daemon.core import Daemon
-from sarcd.daemon.interlock import InterlockEngagedError, RestartInterlock
+from sarcd.daemon.interlock import InterlockEngagedError, RestartInterlock, describe
 from tests.busrig import TimedSpy, commands, from_last_sync, off
 from tests.harness import drive, new_channel
 from tests.test_cli_signals import CONFIG, signal_once_running
@@ -62,8 +65,15 @@ def test_a_trip_keeps_the_interlock_and_the_next_start_touches_no_drive(tmp_path
     assert record["state"] == "fault" and record["fault"] == "DriveFault"
     assert record["node"] == 1 and record["detail"] == "feedback carries the drive's fault bit"
     assert record["pid"] == os.getpid() and record["channel"].startswith("sarcd-test")
+    assert record["host"] == socket.gethostname()
+    assert abs(datetime.strptime(record["time"], "%Y-%m-%dT%H:%M:%S%z").timestamp()
+               - time.time()) < 600
+    assert [f.name for f in tmp_path.iterdir() if f.name.startswith("interlock")] == \
+        ["interlock.json"]  # written through a temporary file, renamed over it
+    said = capsys.readouterr().err
+    assert f"restart interlock kept at {latch}: clear it with `sarcd --clear-interlock " \
+           f"{latch}` once the machine has been checked" in said
 
-    capsys.readouterr()
     rc, frames = run(tmp_path, latch)
     assert rc == 1
     assert frames == []  # not a Sync, not a command: the drives were left as they were
@@ -131,13 +141,20 @@ def test_clear_interlock_says_what_it_cleared_and_runs_nothing(tmp_path, capsys)
     RestartInterlock(latch).engage("fault", fault="FeedbackLost", node=3, detail="silent")
     assert cli.main(["--clear-interlock", str(latch), "--duration", "1"]) == 2
     assert latch.exists()
-    assert "--duration does not apply" in capsys.readouterr().err
+    assert "--clear-interlock clears an interlock and runs nothing: --duration does not " \
+           "apply" in capsys.readouterr().err
+    assert cli.main(["--clear-interlock", str(latch), "--config", "x.yaml", "--check-config",
+                     "y.yaml"]) == 2
+    assert "runs nothing: --config, --check-config do not apply" in capsys.readouterr().err
     assert cli.main(["--clear-interlock", str(latch)]) == 0 and not latch.exists()
     said = capsys.readouterr().err
     assert f"{latch} cleared: the run of pid {os.getpid()} tripped at" in said
     assert "FeedbackLost on node 3 (silent)" in said
     assert cli.main(["--clear-interlock", str(latch)]) == 0
-    assert "no interlock to clear" in capsys.readouterr().err
+    assert f"{latch}: no interlock to clear" in capsys.readouterr().err
+    latch.mkdir()  # something that is not a file where it should be: cannot be cleared
+    assert cli.main(["--clear-interlock", str(latch)]) == 1
+    assert "cannot clear the interlock: " in capsys.readouterr().err and latch.is_dir()
     assert cli.main(["--check-config", str(ROOT / "config/sarcd.yaml"),
                      "--restart-interlock", str(latch)]) == 2
 
@@ -152,3 +169,43 @@ def test_the_unit_starts_sarcd_with_the_interlock_in_its_state_directory() -> No
     assert svc["StateDirectory"] == "sarcd/%i" and svc["WorkingDirectory"] == "%S/sarcd/%i"
     args = cli.parser().parse_args(svc["ExecStart"].split()[1:])
     assert args.restart_interlock == "interlock.json"
+
+
+def test_describe_says_how_the_last_run_ended_from_whatever_the_record_holds() -> None:
+    assert describe({"state": "fault", "pid": 7, "time": "T", "fault": "DriveFault",
+                     "node": 0, "detail": "d"}) == \
+        "the run of pid 7 tripped at T: DriveFault on node 0 (d)"
+    assert describe({"state": "fault", "pid": 7, "time": "T", "node": None}) == \
+        "the run of pid 7 tripped at T: a fault"
+    assert describe({"state": "fault"}) == "the run of pid ? tripped at ?: a fault"
+    assert describe({"state": "running", "pid": 9, "time": "T"}) == \
+        "the run of pid 9 started at T never ended in order (killed, crashed, or the machine " \
+        "lost power)"
+    assert describe({}) == "the run of pid ? started at ? never ended in order (killed, " \
+                           "crashed, or the machine lost power)"
+
+
+def test_a_record_that_is_not_an_object_or_not_json_is_unreadable(tmp_path) -> None:
+    latch = RestartInterlock(tmp_path / "interlock.json")
+    latch.path.write_text("[1, 2]")
+    assert latch.read() == {"unreadable": "[1, 2]"}
+    latch.path.write_text("x" * 300)
+    assert latch.read() == {"unreadable": "x" * 200}
+    assert describe(latch.read()) == f"unreadable interlock file ({'x' * 200!r})"
+
+
+def test_a_trip_whose_record_cannot_be_written_says_so(tmp_path, capsys, monkeypatch):
+    latch = tmp_path / "interlock.json"
+    engage = RestartInterlock.engage
+
+    def failing(self, state, **fields):
+        if state == "fault":
+            raise OSError(28, "No space left on device")
+        engage(self, state, **fields)
+
+    monkeypatch.setattr(RestartInterlock, "engage", failing)
+    rc, _frames = run(tmp_path, latch, FaultConfig(fault_at_s=0.5, fault_kind="OverCurrent"))
+    assert rc == 1
+    assert json.loads(latch.read_text())["state"] == "running"  # still engaged
+    assert f"restart interlock: cannot update {latch}: [Errno 28] No space left on device" in \
+        capsys.readouterr().err

@@ -225,3 +225,34 @@ def test_torque_mode_velocity_limit_ramps_torque_to_zero_at_vel_limit():
     off.set_limits(2.0, 40.0)
     off.set_input_torque(1.0)
     assert off.torque_setpoint(2.5) == 1.0
+
+
+def test_the_loop_saturates_both_ways_and_its_integrator_accumulates():
+    a = in_mode(VELOCITY_CONTROL)
+    a.set_input_vel(-9.0, 0.0)  # 1.5 Nm asked the other way; the limit is 40 A x 0.04 = 1.6
+    a.set_limits(10.0, 5.0)  # now 0.2 Nm
+    assert a.control(0.0, 0.0) == pytest.approx(-0.2)
+    assert a.torque_setpoint(0.0) == pytest.approx(-0.2)  # the loop's output, not input_torque
+    b = in_mode(VELOCITY_CONTROL)
+    b.set_input_vel(0.3, 0.0)
+    for n in (1, 2, 3):
+        b.control(0.0, 0.0)
+        assert b.vel_integrator == pytest.approx(n * 0.3 / 3.0 * CONTROLLER_PERIOD)
+
+
+def test_a_fresh_axis_armed_before_any_set_point_asks_no_torque():
+    a = armed()  # torque control, no Set_Input_Torque yet
+    assert a.torque_setpoint(0.0) == 0.0
+    p = in_mode(POSITION_CONTROL, pos=0.0)
+    assert p.control(0.0, 0.0) == 0.0 and p.vel_integrator == 0.0
+
+
+def test_errors_and_refusals_accumulate():
+    a = armed()
+    a.fail(DRV_FAULT)
+    a.fail(ESTOP_REQUESTED)
+    assert a.active_errors == DRV_FAULT | ESTOP_REQUESTED
+    assert a.disarm_reason == DRV_FAULT  # the second came after the disarm
+    a.request_state(CLOSED_LOOP_CONTROL)
+    a.request_state(CLOSED_LOOP_CONTROL)
+    assert a.refusals == 2 and a.procedure_result == DISARMED

@@ -1,6 +1,8 @@
 """One-line mutations of the safety behaviours (issue 12's fifteen, then the following-error
 limit's two, two of udp_multicast's kernel filter, two of the feedback checks' order and
-count, five of the faults that are not a drive's report, and seven of the velocity check):
+count, five of the faults that are not a drive's report, seven of the velocity check, four of
+the cia402 SI units, two of the ODrive estimate stream, four of the restart interlock and
+three of the emulated ODrive's position control):
 each applied alone must make its tests fail.
 
     .venv/bin/python scripts/mutations.py [--only N,N] [--list]
@@ -215,6 +217,86 @@ MUTATIONS = [
              "        if not (abs(sample.qdot) <= vmax and math.isfinite(sample.q)):",
              "        if abs(sample.qdot) > vmax:",
              ("tests/test_axis_exact.py::test_a_non_finite_sample_is_implausible",)),
+    Mutation("a cia402 drive's velocity is converted from its SI unit (0x60A9)",
+             "sarcd/link/cia402.py",
+             "            else vel * node.velocity_unit.scale\n",
+             "            else vel * 2.0 * math.pi / node.counts_per_rev\n",
+             ("tests/test_cia402_units.py::test_the_link_reads_the_units_and_the_samples_agree_"
+              "with_the_plant",
+              "tests/test_link_daemon.py::test_the_daemon_tracks_a_cia402_drive_that_reports_in_"
+              "si_units")),
+    Mutation("a cia402 drive's position is converted from its SI unit (0x60A8)",
+             "sarcd/link/cia402.py",
+             "            else pos * node.position_unit.scale\n",
+             "            else position_from_counts(pos, node.counts_per_rev)\n",
+             ("tests/test_cia402_units.py::test_the_link_reads_the_units_and_the_samples_agree_"
+              "with_the_plant",
+              "tests/test_link_daemon.py::test_the_daemon_tracks_a_cia402_drive_that_reports_in_"
+              "si_units")),
+    Mutation("only an absent SI unit object means increments", "sarcd/link/cia402.py",
+             "            if exc.code in (ABORT_NO_OBJECT, ABORT_NO_SUBINDEX):\n",
+             "            if True:\n",
+             ("tests/test_cia402_units.py::test_an_sdo_abort_other_than_no_object_stops_the_"
+              "bring_up",)),
+    Mutation("a unit the link cannot decode stops the bring-up", "sarcd/link/cia402.py",
+             "        except UnitError as exc:\n            raise LinkError(",
+             "        except UnitError as exc:\n            return None\n"
+             "            raise LinkError(",
+             ("tests/test_cia402_units.py::test_a_unit_the_link_cannot_convert_stops_the_"
+              "bring_up",)),
+    Mutation("an ODrive whose estimates come slower than encoder_ms is refused at bring-up",
+             "sarcd/link/odrive.py",
+             "            if interval > STREAM_SLACK * self.cfg.encoder_ms * 1e-3:\n",
+             "            if False:\n",
+             ("tests/test_odrive_link.py::test_bring_up_refuses_a_stream_slower_than_encoder_ms_"
+              "naming_the_drive_setting",)),
+    Mutation("an ODrive with no estimate stream is refused at bring-up", "sarcd/link/odrive.py",
+             "            if now >= deadline:\n                n = short[0]\n",
+             "            if now >= deadline:\n                break\n"
+             "                n = short[0]\n",
+             ("tests/test_odrive_link.py::test_bring_up_with_no_stream_names_the_setting_that_is_"
+              "off",)),
+    Mutation("a trip keeps the restart interlock engaged", "sarcd/cli/daemon.py",
+             "        if rc == EXIT_OK:\n            interlock.release()\n",
+             "        if True:\n            interlock.release()\n",
+             ("tests/test_restart_interlock.py::test_a_trip_keeps_the_interlock_and_the_next_"
+              "start_touches_no_drive",)),
+    Mutation("an engaged interlock refuses the start", "sarcd/cli/daemon.py",
+             "            interlock.check()\n", "",
+             ("tests/test_restart_interlock.py::test_a_crash_leaves_the_running_record_and_"
+              "blocks_the_next_start",)),
+    Mutation("the interlock is written before the run, so a crash leaves it",
+             "sarcd/cli/daemon.py",
+             "            interlock.engage(\"running\", channel=cfg.bus.channel)\n", "",
+             ("tests/test_restart_interlock.py::test_a_crash_leaves_the_running_record_and_"
+              "blocks_the_next_start",)),
+    Mutation("an unreadable interlock file still engages", "sarcd/daemon/interlock.py",
+             "        except json.JSONDecodeError:\n"
+             "            return {\"unreadable\": text[:200]}\n",
+             "        except json.JSONDecodeError:\n            return None\n",
+             ("tests/test_restart_interlock.py::test_an_unreadable_file_still_engages",)),
+    Mutation("an ODrive armed in position control holds where it is",
+             "drive_emulator/odrive_state.py",
+             "            self.input_pos, self.vel_integrator, self.torque = pos, 0.0, 0.0\n",
+             "            self.vel_integrator, self.torque = 0.0, 0.0\n",
+             ("tests/test_odrive_state.py::test_boots_idle_in_position_control_and_arms_there_"
+              "holding_its_position",
+              "tests/test_odrive_state.py::test_arming_again_resets_the_loop_and_idle_asks_no_"
+              "torque")),
+    Mutation("the ODrive's velocity integrator does not wind up at the torque limit",
+             "drive_emulator/odrive_state.py",
+             "            self.vel_integrator *= 0.99  # the firmware's anti-windup\n",
+             "            self.vel_integrator += self.vel_integrator_gain * dt * v_err\n",
+             ("tests/test_odrive_state.py::test_at_the_torque_limit_the_integrator_decays_"
+              "instead_of_winding_up",)),
+    Mutation("another host's position or velocity set-point on our ODrive is a conflict",
+             "sarcd/link/odrive.py",
+             "CONTROL_FRAMES = (\"Set_Input_Torque\", \"Set_Axis_State\", \"Set_Controller_Mode\", "
+             "\"Set_Input_Pos\",\n                  \"Set_Input_Vel\")\n",
+             "CONTROL_FRAMES = (\"Set_Input_Torque\", \"Set_Axis_State\", "
+             "\"Set_Controller_Mode\")\n",
+             ("tests/test_odrive_link.py::test_another_hosts_control_frame_on_our_node_is_a_"
+              "conflict",)),
 ]
 
 

@@ -2,8 +2,9 @@
 # Mutation testing of the safety-critical code with mutmut 3 ([tool.mutmut] in pyproject.toml):
 # the daemon's cycle, safety state machine, reload and configuration checks; the scheduler's
 # deadlines; the SARC and PD steps; the drive node's commands, watchdog and latches;
-# udp_multicast's kernel filter program. Judged by the deterministic tests only (simulated-time
-# rig, law, scheduler, drive node; the filter over loopback in-process). Prints the
+# udp_multicast's kernel filter program; the cia402 SI units; the emulated ODrive's axis logic.
+# Judged by the deterministic tests only (simulated-time rig, law, scheduler, drive node, axis
+# logic, unit decoding; the filter over loopback in-process). Prints the
 # score and every surviving mutant with its diff ("not checked": not run yet). Not in CI: on this
 # shared machine it runs 6-50 mutants a minute, 1755 in all.
 #
@@ -45,7 +46,8 @@ SELECTION=(
   'drive_emulator.node.xǁDriveNodeǁrun__*'
   'sarcd.daemon.loop.xǁHistogramǁ*'
   'drive_emulator.plant_clock.xǁPlantClockǁ*'
-  'sarcd.host.udp_filter.*' 'sarcd.daemon.velocity_check.*'
+  'sarcd.host.udp_filter.*' 'sarcd.daemon.velocity_check.*' 'sarcd.link.cia402_units.*'
+  'drive_emulator.odrive_state.*'
 )
 report_only=0
 if [ "${1:-}" = --report ]; then report_only=1; shift; fi

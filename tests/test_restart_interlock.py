@@ -20,8 +20,9 @@ import pytest
 from drive_emulator.config import DriveParams, EmulatorConfig
 from drive_emulator.faults import FaultConfig
 from sarcd.cli import daemon as cli
+from sarcd.daemon import interlock as interlock_module
 from sarcd.daemon.core import Daemon
-from sarcd.daemon.interlock import InterlockEngagedError, RestartInterlock, describe
+from sarcd.daemon.interlock import InterlockEngagedError, RestartInterlock, boot_id, describe
 from tests.busrig import TimedSpy, commands, from_last_sync, off
 from tests.harness import drive, new_channel
 from tests.test_cli_signals import CONFIG, signal_once_running
@@ -68,8 +69,9 @@ def test_a_trip_keeps_the_interlock_and_the_next_start_touches_no_drive(tmp_path
     assert record["host"] == socket.gethostname()
     assert abs(datetime.strptime(record["time"], "%Y-%m-%dT%H:%M:%S%z").timestamp()
                - time.time()) < 600
-    assert [f.name for f in tmp_path.iterdir() if f.name.startswith("interlock")] == \
-        ["interlock.json"]  # written through a temporary file, renamed over it
+    # Written through a temporary file renamed over it; the lock file beside it.
+    assert sorted(f.name for f in tmp_path.iterdir() if f.name.startswith("interlock")) == \
+        ["interlock.json", "interlock.json.lock"]
     said = capsys.readouterr().err
     assert f"restart interlock kept at {latch}: clear it with `sarcd --clear-interlock " \
            f"{latch}` once the machine has been checked" in said
@@ -84,7 +86,9 @@ def test_a_trip_keeps_the_interlock_and_the_next_start_touches_no_drive(tmp_path
 
     assert cli.main(["--clear-interlock", str(latch)]) == 0 and not latch.exists()
     rc, frames = run(tmp_path, latch, signum=signal.SIGTERM)
-    assert rc == 0 and not latch.exists()  # an orderly end releases it
+    assert rc == 0
+    record = json.loads(latch.read_text())  # an orderly end says so, with this boot's id
+    assert record["state"] == "stopped" and record["boot_id"] == boot_id() is not None
     cmds = commands(frames)
     assert any(c["Enable"] == 1 for c in cmds) and off(cmds[-1])
 
@@ -107,33 +111,76 @@ def test_a_crash_leaves_the_running_record_and_blocks_the_next_start(tmp_path, m
     assert rc == 1 and frames == []
 
 
-def test_a_run_to_its_duration_releases_the_interlock(tmp_path):
+def test_after_an_orderly_end_a_start_passes_in_this_boot_and_not_after_a_reboot(
+        tmp_path, capsys, monkeypatch):
     latch = tmp_path / "interlock.json"
     rc, frames = run(tmp_path, latch, duration=0.5)
-    assert rc == 0 and not latch.exists()
+    assert rc == 0 and json.loads(latch.read_text())["state"] == "stopped"
     assert any(c["Enable"] == 1 for c in commands(frames))
+    rc, frames = run(tmp_path, latch, duration=0.5)  # systemctl restart: the same boot
+    assert rc == 0 and any(c["Enable"] == 1 for c in commands(frames))
+    # The machine rebooted (or lost power, or a UPS shut it down in order): a new boot id.
+    monkeypatch.setattr(interlock_module, "boot_id", lambda: "another-boot")
+    capsys.readouterr()
+    rc, frames = run(tmp_path, latch, duration=0.5)
+    assert rc == 1 and frames == []
+    assert "stopped in order at" in capsys.readouterr().err
+    monkeypatch.setattr(interlock_module, "boot_id", lambda: None)  # unreadable: not this boot
+    with pytest.raises(InterlockEngagedError, match="the machine has restarted since"):
+        RestartInterlock(latch).check()
 
 
 def test_an_interlock_that_cannot_be_written_refuses_the_start(tmp_path, capsys):
     latch = tmp_path / "no-such-dir" / "interlock.json"
     rc, frames = run(tmp_path, latch)
     assert rc == 1 and frames == [] and not latch.exists()
-    assert f"restart interlock: cannot write {latch}" in capsys.readouterr().err
+    assert f"restart interlock: [Errno 2] No such file or directory: '{latch}.lock'" in \
+        capsys.readouterr().err
 
 
-def test_a_bus_that_does_not_open_releases_it(tmp_path):
+def test_a_second_run_or_a_clear_is_refused_while_a_run_holds_the_interlock(tmp_path, capsys):
+    latch = tmp_path / "interlock.json"
+    holder = RestartInterlock(latch)  # another process's run, as far as flock goes
+    holder.acquire()
+    holder.engage("running", channel="can0")
+    try:
+        rc, frames = run(tmp_path, latch)
+        assert rc == 1 and frames == []
+        assert f"restart interlock: {latch}: a run holds it (pid {os.getpid()}, running); " \
+               "stop it first" in capsys.readouterr().err
+        assert cli.main(["--clear-interlock", str(latch)]) == 1
+        assert "cannot clear the interlock: " in capsys.readouterr().err
+        assert json.loads(latch.read_text())["state"] == "running"  # the live run's record
+    finally:
+        holder.unlock()
+    assert cli.main(["--clear-interlock", str(latch)]) == 0 and not latch.exists()
+
+
+@pytest.mark.parametrize("flag", ["--restart-interlock", "--clear-interlock"])
+def test_an_empty_path_is_a_usage_error_not_a_run_without_interlock(flag, capsys):
+    assert cli.main(["--iface", "nosuch0", flag, ""]) == 2
+    assert f"{flag}: an empty path" in capsys.readouterr().err
+
+
+def test_a_bus_that_does_not_open_leaves_the_record_as_it_was(tmp_path):
     latch = tmp_path / "interlock.json"
     assert cli.main(["--iface", "nosuch0", "--restart-interlock", str(latch)]) == 1
     assert not latch.exists()  # no drive was touched: nothing to acknowledge
+    RestartInterlock(latch).stopped()
+    before = latch.read_text()
+    assert cli.main(["--iface", "nosuch0", "--restart-interlock", str(latch)]) == 1
+    assert latch.read_text() == before
 
 
-def test_an_unreadable_file_still_engages(tmp_path):
+@pytest.mark.parametrize("content", [b"{half a reco", b"\xff\xfe not text"])
+def test_an_unreadable_file_still_engages_and_can_be_cleared(tmp_path, content):
     latch = tmp_path / "interlock.json"
-    latch.write_text("{half a reco")
+    latch.write_bytes(content)
     with pytest.raises(InterlockEngagedError, match="unreadable interlock file"):
         RestartInterlock(latch).check()
     rc, frames = run(tmp_path, latch)
     assert rc == 1 and frames == []
+    assert cli.main(["--clear-interlock", str(latch)]) == 0 and not latch.exists()
 
 
 def test_clear_interlock_says_what_it_cleared_and_runs_nothing(tmp_path, capsys):
@@ -183,6 +230,9 @@ def test_describe_says_how_the_last_run_ended_from_whatever_the_record_holds() -
         "lost power)"
     assert describe({}) == "the run of pid ? started at ? never ended in order (killed, " \
                            "crashed, or the machine lost power)"
+    assert describe({"state": "stopped", "pid": 3, "time": "T", "boot_id": "b"}) == \
+        "the run of pid 3 stopped in order at T, and the machine has restarted since (a " \
+        "reboot or a loss of power)"
 
 
 def test_a_record_that_is_not_an_object_or_not_json_is_unreadable(tmp_path) -> None:

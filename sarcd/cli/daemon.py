@@ -73,10 +73,11 @@ def parser() -> Parser:
     p.add_argument("--summary", metavar="FILE", help="write the run's figures as JSON")
     p.add_argument("--json", action="store_true", help="print the summary JSON on stdout")
     p.add_argument("--restart-interlock", metavar="FILE",
-                   help="refuse to start while FILE exists: the run before tripped, crashed, "
-                        "was killed or lost power. Written before the bus opens, rewritten "
-                        "with the fault on a trip, removed only by an orderly end (exit 0). "
-                        "The systemd unit starts sarcd with it")
+                   help="refuse to start unless the run FILE records stopped in order in this "
+                        "boot: after a trip, a crash, a kill or a reboot the drives stay as "
+                        "they are until --clear-interlock. Locked for the whole run; written "
+                        "once the bus is open, with the fault on a trip, \"stopped\" on exit "
+                        "0. The systemd unit starts sarcd with it")
     p.add_argument("--clear-interlock", metavar="FILE",
                    help="say how the run FILE records ended, remove FILE and exit 0 (once "
                         "the machine has been checked); runs nothing")
@@ -141,22 +142,26 @@ def clear_interlock(args: Any) -> int:
         return EXIT_USAGE
     interlock = RestartInterlock(Path(args.clear_interlock))
     try:
-        record = interlock.read()
-        if record is None:
-            log.info("%s: no interlock to clear", interlock.path)
-            return EXIT_OK
-        interlock.release()
-    except OSError as exc:
+        record = interlock.clear()
+    except (InterlockEngagedError, OSError) as exc:  # a run holds it, or the file system
         log.error("cannot clear the interlock: %s", exc)
         return EXIT_RUNTIME
-    log.warning("%s cleared: %s", interlock.path, describe(record))
+    if record is None:
+        log.info("%s: no interlock to clear", interlock.path)
+    else:
+        log.warning("%s cleared: %s", interlock.path, describe(record))
     return EXIT_OK
 
 
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     setup_logging(args.verbose)
-    if args.clear_interlock:
+    for flag, value in (("--clear-interlock", args.clear_interlock),
+                        ("--restart-interlock", args.restart_interlock)):
+        if value == "":  # an empty variable in a script: never "no interlock" by accident
+            log.error("%s: an empty path", flag)
+            return EXIT_USAGE
+    if args.clear_interlock is not None:
         return clear_interlock(args)
     if args.check_config:
         return check_only(args)
@@ -171,28 +176,44 @@ def main(argv: list[str] | None = None) -> int:
             log.error("%s", why)
             return EXIT_USAGE
     notifier = Notifier()
-    interlock = RestartInterlock(Path(args.restart_interlock)) if args.restart_interlock \
-        else None
-    if interlock is not None:
-        try:
-            interlock.check()
-            interlock.engage("running", channel=cfg.bus.channel)
-        except InterlockEngagedError as exc:
-            log.error("restart interlock: %s", exc)
-            notifier.stopping("restart interlock engaged")
-            return EXIT_RUNTIME
-        except OSError as exc:  # the promise cannot be kept: do not start
-            log.error("restart interlock: cannot write %s: %s", interlock.path, exc)
-            notifier.stopping("restart interlock not writable")
-            return EXIT_RUNTIME
+    if args.restart_interlock is None:
+        return serve(args, cfg, notifier, None)
+    interlock = RestartInterlock(Path(args.restart_interlock))
+    try:
+        interlock.acquire()  # another run on this file (or a clear) is refused from here
+    except (InterlockEngagedError, OSError) as exc:  # OSError: the promise cannot be kept
+        log.error("restart interlock: %s", exc)
+        notifier.stopping("restart interlock not available")
+        return EXIT_RUNTIME
+    try:
+        interlock.check()
+        return serve(args, cfg, notifier, interlock)
+    except InterlockEngagedError as exc:
+        log.error("restart interlock: %s", exc)
+        notifier.stopping("restart interlock engaged")
+        return EXIT_RUNTIME
+    finally:
+        # Held for the process's life: released here only for a caller that goes on (tests).
+        interlock.unlock()
+
+
+def serve(args: Any, cfg: DaemonConfig, notifier: Notifier,
+          interlock: RestartInterlock | None) -> int:
+    """Open the bus and run the daemon until it stops; the interlock, if any, locked."""
     try:
         bus = open_with_retry(cfg, args.wait_bus or 0.0, notifier)
     except BusOpenError as exc:
         log.error("%s", exc)
         notifier.stopping(f"bus error: {exc}")
-        if interlock is not None:
-            interlock.release()  # no drive was touched
-        return EXIT_RUNTIME
+        return EXIT_RUNTIME  # no drive was touched: the record stays as it was
+    if interlock is not None:
+        try:
+            interlock.engage("running", channel=cfg.bus.channel)
+        except OSError as exc:
+            log.error("restart interlock: cannot write %s: %s", interlock.path, exc)
+            notifier.stopping("restart interlock not writable")
+            bus.shutdown()
+            return EXIT_RUNTIME
 
     def reload() -> DaemonConfig | None:
         if not args.config:
@@ -264,10 +285,11 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def end_interlock(interlock: RestartInterlock, rc: int, daemon: Daemon, channel: str) -> None:
-    """Released by an orderly end; any other keeps it, with the fault when there is one."""
+    """An orderly end says so (a start in this boot passes); any other keeps it engaged, with
+    the fault when there is one."""
     try:
         if rc == EXIT_OK:
-            interlock.release()
+            interlock.stopped()
         else:
             interlock.engage("fault", channel=channel, fault=daemon.fault or f"exit {rc}",
                              node=daemon.fault_node, detail=daemon.fault_detail)

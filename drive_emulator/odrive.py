@@ -88,7 +88,7 @@ class ODriveAxis:
             "Set_Axis_State": lambda v: self.axis.request_state(int(v["Axis_Requested_State"]),
                                                                 self.position()),
             "Set_Controller_Mode": lambda v: self.axis.set_controller_mode(
-                int(v["Control_Mode"]), int(v["Input_Mode"])),
+                int(v["Control_Mode"]), int(v["Input_Mode"]), self.position()),
             "Set_Input_Torque": lambda v: self.axis.set_input_torque(v["Input_Torque"]),
             "Set_Input_Pos": lambda v: self.axis.set_input_pos(v["Input_Pos"], v["Vel_FF"],
                                                                v["Torque_FF"]),
@@ -214,9 +214,13 @@ class ODriveAxis:
         for name, period in self.periods.items():
             if now >= self.next_due[name]:
                 self.send(name)
-                # On schedule when on time; after a stall, one message and a fresh start.
+                # On the drive's own grid, as its timer runs: after a stall, one message and
+                # the next on the grid (a fresh start from "now" would stretch every interval
+                # by this process's lateness, which a host measures).
                 due = self.next_due[name] + period
-                self.next_due[name] = due if due > now else now + period
+                while due <= now:
+                    due += period
+                self.next_due[name] = due
 
     def next_event(self) -> float:
         return min(self.next_due.values(), default=self.clock() + 0.005)

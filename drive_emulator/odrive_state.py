@@ -11,7 +11,8 @@ Controller reference, and ``can_simple.cpp``):
   procedure result DISARMED and its disarm reason kept. TORQUE_CONTROL, VELOCITY_CONTROL and
   POSITION_CONTROL are emulated with the PASSTHROUGH input mode; arming in another input mode
   (the ramps, the filter, the trapezoidal trajectory, mirroring) or control mode is refused with
-  INVALID_STATE. Arming sets the position set-point to the position: the axis holds where it is.
+  INVALID_STATE. Arming sets the position set-point to the position: the axis holds where it is;
+  so does a mode change while armed (the firmware's ``control_mode_updated``).
 - The cascade of ``Controller::update`` (controller.cpp): velocity set-point = input_vel +
   pos_gain (input_pos - pos) in POSITION_CONTROL, clamped to vel_limit (enable_vel_limit); torque =
   input_torque + vel_gain (set-point - vel) + the velocity integrator in VELOCITY_CONTROL and
@@ -153,8 +154,13 @@ class ODriveState:
         self.state, self.procedure_result = IDLE, result
         self.refusals += 1
 
-    def set_controller_mode(self, control_mode: int, input_mode: int) -> None:
+    def set_controller_mode(self, control_mode: int, input_mode: int, pos: float = 0.0) -> None:
+        """``pos``: the position estimate (rev). Changed while armed, the position set-point is
+        taken from it (the firmware's ``control_mode_updated``): no jump back to where the
+        axis armed."""
         self.control_mode, self.input_mode = control_mode, input_mode
+        if self.armed:
+            self.input_pos = pos
 
     def set_input_torque(self, torque: float) -> None:
         self.input_torque = _finite(torque)
@@ -212,6 +218,7 @@ class ODriveState:
             return 0.0
         if self.control_mode >= VELOCITY_CONTROL:
             return self.torque
+        self.vel_integrator = 0.0  # as the firmware's update does in torque control
         t = self.input_torque
         if self.p.enable_torque_mode_vel_limit:
             g = self.vel_gain

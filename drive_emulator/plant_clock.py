@@ -32,11 +32,13 @@ class PlantClock:
         self.max_catch_up = max_catch_up
         self.t: float | None = None
         self.dropped_s = 0.0
+        self._period_left = 0.0  # of the controller period under way (``period``)
+        self._held = 0.0  # that period's current
 
     def advance_to(self, now: float, current: Callable[[], float],
                    period: float | None = None) -> None:
-        """``period``: a drive controller's own (ODrive's 8 kHz velocity loop), ``current``
-        then called once per period of the interval, each held for its part."""
+        """``period``: a drive controller's own (ODrive's 8 kHz velocity loop): ``current``
+        is then called at each of its period boundaries, and held until the next."""
         if self.t is None:
             self.t = now
             return
@@ -50,9 +52,17 @@ class PlantClock:
                         "it dropped, %.3f s in all", dt, dt - self.max_catch_up, self.dropped_s)
             dt = self.max_catch_up
         if period is None:
+            self._period_left = 0.0  # a controller started later starts on its first call
             self.plant.advance(dt, current())
         else:
-            n = max(1, round(dt / period))
-            for _ in range(n):
-                self.plant.advance(dt / n, current())
+            # On the controller's own grid: one output per period boundary crossed, held
+            # between them, however the calls fall (a frame 20 us after a tick crosses none).
+            while dt > 1e-12:
+                if self._period_left <= 1e-12:
+                    self._held = current()
+                    self._period_left = period
+                h = min(dt, self._period_left)
+                self.plant.advance(h, self._held)
+                dt -= h
+                self._period_left -= h
         self.t = now

@@ -209,3 +209,45 @@ def test_an_sdo_abort_other_than_no_object_stops_the_bring_up(make_rig) -> None:
         rig.link.arm(ARM_S)
     assert (err.value.kind, err.value.node) == ("SdoAbort", 1)
     assert "0x60A9" in err.value.detail and "0x06010001" in err.value.detail
+
+
+def add_pair(drive: Cia402Drive, index: int, first: int, second: int) -> None:
+    """A factor-group record (0x6091 gear ratio, 0x6092 feed constant) in the drive's
+    dictionary, as a drive that has one would."""
+    record = objectdictionary.ODRecord("factor", index)
+    count = objectdictionary.ODVariable("count", index, 0)
+    count.data_type, count.access_type, count.default = objectdictionary.UNSIGNED8, "ro", 2
+    record.add_member(count)
+    for sub, value in ((1, first), (2, second)):
+        var = objectdictionary.ODVariable(f"sub{sub}", index, sub)
+        var.data_type, var.access_type, var.default = objectdictionary.UNSIGNED32, "rw", value
+        record.add_member(var)
+    drive.od.add_object(record)
+
+
+@pytest.mark.parametrize(("gear", "feed", "position", "refused"), [
+    ((1, 1), (16384, 1), None, None),  # increments: a feed of 16384 per revolution
+    ((2, 2), (32768, 2), None, None),
+    ((1, 1), (3600, 1), 0xFF410000, None),  # 0.1 degree: 3600 per revolution
+    ((5, 1), None, None, "0x6091 gear ratio is 5:1; sarcd controls the motor shaft"),
+    ((0, 0), None, None, "0x6091 gear ratio is 0:0"),
+    (None, (1, 1), None, "0x6092 feed constant is 1 per 1 revolutions, but a revolution is "
+                         "16384 position steps (increments)"),
+    (None, (360, 1), 0xFF410000, "but a revolution is 3600 position steps (0.1 deg)"),
+])
+def test_the_factor_group_must_leave_the_motor_shaft_as_it_is(make_rig, gear, feed, position,
+                                                               refused):
+    rig = make_rig(drive_cfg=Cia402Config(sync_timeout_ms=500.0, position_unit=position))
+    if gear is not None:
+        add_pair(rig.drives[0], 0x6091, *gear)
+    if feed is not None:
+        add_pair(rig.drives[0], 0x6092, *feed)
+    if refused is None:
+        rig.link.arm(ARM_S)
+        assert rig.drives[0].power.output_on
+        return
+    with pytest.raises(LinkError) as err:
+        rig.link.arm(ARM_S)
+    assert (err.value.node, err.value.kind) == (1, "BadParameter")
+    assert refused in err.value.detail, err.value.detail
+    assert not rig.drives[0].power.output_on

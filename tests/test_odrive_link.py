@@ -244,18 +244,35 @@ def test_bring_up_refuses_a_stream_slower_than_encoder_ms_naming_the_drive_setti
 def test_bring_up_with_no_stream_names_the_setting_that_is_off():
     err = refused_bring_up(odrive_config(encoder_ms=0.0, heartbeat_ms=20.0),
                            link_config("streamed"), 1.0)
-    assert err.detail == (
-        "only 0 Get_Encoder_Estimates between CLOSED_LOOP_CONTROL and the end of the bring-up "
-        "(11 measure the stream): is the drive's axis.config.can.encoder_msg_rate_ms 0 (off)? "
-        "Set it to link.encoder_ms (2) or use sampling: rtr")
+    assert re.fullmatch(
+        r"only 0 Get_Encoder_Estimates in [0-9]+ ms after CLOSED_LOOP_CONTROL \(11 measure the "
+        r"stream\): is the drive's axis.config.can.encoder_msg_rate_ms 0 \(off\)\? Set it to "
+        r"link.encoder_ms \(2\) or use sampling: rtr", err.detail), err.detail
+
+
+def test_a_slow_stream_gets_a_budget_of_its_own_past_a_short_bring_up_timeout():
+    """300 ms estimates for a link set to 300 ms, with a 1 s bring-up: the 11 estimates need
+    3 s, and the measurement takes them instead of blaming the drive."""
+    ch = new_channel()
+    with odrives(ch, (0,), odrive_config(encoder_ms=300.0, heartbeat_ms=20.0)):
+        bus = can.Bus(interface="virtual", channel=ch)
+        link = ODriveLink(bus, (0,), replace(link_config("streamed"), encoder_ms=300.0,
+                                             heartbeat_timeout=HB_TIMEOUT_S))
+        try:
+            link.arm(timeout=1.0)
+            armed = link.armed
+        finally:
+            link.disarm()
+            bus.shutdown()
+    assert armed
 
 
 def test_a_stream_up_to_4x_slower_arms_and_the_wait_feeds_only_zero_torque():
-    """6 ms estimates for a link set to 2 ms: let through (it costs samples, each held and
-    counted). The measurement takes over 60 ms, so the watchdog is fed meanwhile: zero
+    """5 ms estimates for a link set to 2 ms: let through (it costs samples, each held and
+    counted). The measurement takes over 50 ms, so the watchdog is fed meanwhile: zero
     torque only, before the law's first command."""
     ch = new_channel()
-    with odrives(ch, (0,), odrive_config(encoder_ms=6.0, heartbeat_ms=20.0)) as axes:
+    with odrives(ch, (0,), odrive_config(encoder_ms=5.0, heartbeat_ms=20.0)) as axes:
         spy = can.Bus(interface="virtual", channel=ch)
         bus = can.Bus(interface="virtual", channel=ch)
         link = ODriveLink(bus, (0,), link_config("streamed", heartbeat_timeout=HB_TIMEOUT_S))
@@ -273,6 +290,48 @@ def test_a_stream_up_to_4x_slower_arms_and_the_wait_feeds_only_zero_torque():
             spy.shutdown()
     assert armed and state == CLOSED_LOOP_CONTROL
     assert len(torques) >= 3 and set(torques) == {0.0}, torques  # the request, and feeds
+
+
+class LosesOneFrame(can.BusABC):
+    """A virtual bus whose send of one ID fails, as a full transmit queue (ENOBUFS) does."""
+
+    def __init__(self, channel: str, lost_id: int) -> None:
+        self.inner = can.Bus(interface="virtual", channel=channel)
+        self.lost_id = lost_id
+        super().__init__(channel=channel)
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if msg.arbitration_id == self.lost_id:
+            raise can.CanOperationError("Transmit buffer full")
+        self.inner.send(msg, timeout)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        return self.inner.recv(timeout), False
+
+    def shutdown(self) -> None:
+        super().shutdown()
+        self.inner.shutdown()
+
+
+def test_a_bring_up_frame_that_could_not_be_sent_stops_the_bring_up_before_arming():
+    """CAN Simple acknowledges nothing: without Set_Controller_Mode the drive would arm in its
+    boot mode, POSITION_CONTROL, holding its position against our torques."""
+    ch = new_channel()
+    with odrives(ch, (0,), drive_config("streamed")) as axes:
+        bus = LosesOneFrame(ch, PROTO.frame_id("Set_Controller_Mode", 0))
+        link = ODriveLink(bus, (0,), link_config("streamed"))
+        try:
+            with pytest.raises(LinkError) as exc:
+                link.arm(timeout=PATIENCE_S)
+        finally:
+            link.disarm()
+            bus.shutdown()
+        # The disarm's IDLE read by the drive: every frame sent is in by then.
+        wait_until(lambda: axes[0].counts["Set_Axis_State"] >= 1, "the disarm's IDLE")
+        state, requests = axes[0].axis.state, axes[0].counts["Set_Axis_State"]
+    assert (exc.value.node, exc.value.kind) == (0, "BringUp") and not link.armed
+    assert exc.value.detail == "1 of the bring-up's frames could not be sent; not arming"
+    assert state == IDLE and requests == 1  # the disarm's IDLE only, never CLOSED_LOOP
 
 
 @contextmanager

@@ -256,3 +256,20 @@ def test_errors_and_refusals_accumulate():
     a.request_state(CLOSED_LOOP_CONTROL)
     a.request_state(CLOSED_LOOP_CONTROL)
     assert a.refusals == 2 and a.procedure_result == DISARMED
+
+
+def test_a_mode_change_while_armed_holds_where_the_axis_is_and_torque_mode_zeroes_the_loop():
+    a = in_mode(VELOCITY_CONTROL, pos=0.0)
+    a.set_input_vel(0.3, 0.0)
+    a.control(0.0, 0.0)
+    assert a.vel_integrator > 0.0
+    a.set_controller_mode(TORQUE_CONTROL, PASSTHROUGH, pos=2.0)
+    a.torque_setpoint(0.0)
+    assert a.vel_integrator == 0.0  # zeroed in torque control, as the firmware does
+    a.set_controller_mode(POSITION_CONTROL, PASSTHROUGH, pos=2.0)
+    assert a.input_pos == 2.0  # not 0.0, where it armed
+    a.set_input_vel(0.0, 0.0)
+    assert a.control(2.0, 0.0) == 0.0
+    idle = ODriveState(P)
+    idle.set_controller_mode(POSITION_CONTROL, PASSTHROUGH, pos=5.0)
+    assert idle.input_pos == 0.0  # only an armed axis takes it

@@ -98,3 +98,23 @@ def test_the_cia402_and_odrive_drives_cap_a_stall_the_same_way() -> None:
             assert drive.plant.time == pytest.approx(0.02 + MAX_CATCH_UP_S, abs=drive.plant.h)
     finally:
         bus.shutdown()
+
+
+@pytest.mark.parametrize("step", [30e-6, 60e-6, 190e-6, 1e-3, 0.02])
+def test_a_drive_controller_runs_on_its_own_grid_however_the_calls_fall(step: float) -> None:
+    """ODrive's velocity loop at 8 kHz: one output per 125 us of plant time, held between,
+    whether the emulator is called every 30 us or every 20 ms."""
+    clock = PlantClock(Plant(PlantParams()), Counter())
+    outputs: list[float] = []
+
+    def controller() -> float:
+        outputs.append(clock.plant.time)
+        return 1.0
+
+    clock.advance_to(0.0, controller, 125e-6)
+    t = 0.0
+    while t < 0.1 - 1e-9:
+        t = min(0.1, t + step)
+        clock.advance_to(t, controller, 125e-6)
+    assert len(outputs) == 800  # 0.1 s / 125 us, the last boundary at 0.1 s not yet crossed
+    assert clock.plant.current == 1.0

@@ -3,8 +3,9 @@
 cantools reads a DBC once; from its signal definitions a shift-and-mask codec is derived,
 because cantools' own encode/decode costs tens of microseconds a frame, too much at 1 kHz.
 Each protocol keeps its own frame-ID scheme and says which signals it supports, and whether
-values are physical and range-checked (``checked``: sarcd's DBC) or raw as the firmware takes
-them (an integer must be exact, a float32 is passed as it is: ODrive's).
+values are range-checked (``checked``: sarcd's DBC) or taken as the firmware takes them (an
+unscaled integer must be exact, a scaled one is rounded to its step, a float32 is passed as it
+is: ODrive's).
 """
 
 from __future__ import annotations

@@ -278,6 +278,7 @@ class Cia402Link(Link):
         if self.cfg.units == "drive":
             node.position_unit = self._unit(nid, 0x60A8, position_unit)
             node.velocity_unit = self._unit(nid, 0x60A9, velocity_unit)
+            self._check_factor_group(nid, node)
         for com, mapping, cob, words in ((0x1400, 0x1600, 0x200 + nid, RPDO1),
                                          (0x1800, 0x1A00, 0x180 + nid, TPDO1),
                                          (0x1801, 0x1A01, 0x280 + nid, TPDO2)):
@@ -318,6 +319,40 @@ class Cia402Link(Link):
         node.controlword = CW_ENABLE_OPERATION
         log.info("node %d: operation enabled in CST (vendor 0x%08X product 0x%08X)", nid,
                  *self.identity[nid])
+
+    def _check_factor_group(self, nid: int, node: _Node) -> None:
+        """The gear ratio (0x6091) and the feed constant (0x6092), where the drive has them.
+        The law acts on the motor shaft in the units read above; a gear or a feed would scale
+        position and velocity alike, by a factor no check of one against the other can see,
+        and the law's gains with it. So: a 1:1 gear, and a feed of one revolution."""
+        gear = self._pair(nid, 0x6091)  # (motor revolutions, shaft revolutions)
+        if gear is not None and (gear[0] != gear[1] or gear[0] == 0):
+            raise LinkError(nid, "BadParameter", f"0x6091 gear ratio is {gear[0]}:{gear[1]}; "
+                                                 "sarcd controls the motor shaft: set it 1:1")
+        feed = self._pair(nid, 0x6092)  # (feed, driving shaft revolutions)
+        if feed is None:
+            return
+        unit = node.position_unit
+        one_rev = 2.0 * math.pi / unit.scale if unit is not None else float(node.counts_per_rev)
+        if feed[1] == 0 or not math.isclose(feed[0] / feed[1], one_rev, rel_tol=1e-9):
+            raise LinkError(nid, "BadParameter", f"0x6092 feed constant is {feed[0]} per "
+                            f"{feed[1]} revolutions, but a revolution is {one_rev:.10g} "
+                            f"position steps ({unit or 'increments'}): set it so")
+
+    def _pair(self, nid: int, index: int) -> tuple[int, int] | None:
+        """Sub-indices 1 and 2 of a record as UNSIGNED32, or None where the drive has none."""
+        values = []
+        for sub in (1, 2):
+            try:
+                raw = self.n[nid].remote.sdo.upload(index, sub)
+            except SdoAbortedError as exc:
+                if exc.code in (ABORT_NO_OBJECT, ABORT_NO_SUBINDEX):
+                    return None
+                raise self._sdo_error(nid, f"read 0x{index:04X}:{sub}", exc) from None
+            except (SdoCommunicationError, can.CanError) as exc:
+                raise self._sdo_error(nid, f"read 0x{index:04X}:{sub}", exc) from None
+            values.append(int.from_bytes(raw[:4], "little"))
+        return values[0], values[1]
 
     def _unit(self, nid: int, index: int, decode: Callable[[int], Unit]) -> Unit | None:
         """The drive's SI unit object, decoded; None where its dictionary has no such object.

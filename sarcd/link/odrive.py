@@ -5,7 +5,8 @@ There is no Sync and no counter echo. A host samples an ODrive one of two ways, 
 - ``streamed``: each drive sends Get_Encoder_Estimates every ``encoder_ms`` on its own clock;
   a cycle takes the newest estimate not yet used, if it arrived no earlier than one stream
   period before the cycle started (so a loop locked to the stream gets every one, and a stale
-  one is never reused);
+  one is never reused); the bring-up times the stream and refuses one much slower than
+  ``encoder_ms`` (the firmware's default is 10 ms);
 - ``rtr``: each cycle sends an RTR on Get_Encoder_Estimates per node; only an answer received
   after the cycle started counts.
 
@@ -159,10 +160,16 @@ class ODriveLink(Link):
         t_request = self.clock()
         hb0 = {n: s.hb_count for n, s in self.state.items()}
         for n in self.nodes:
+            failed = self.send_errors
             self._send(n, "Clear_Errors", {"Identify": 0})
             self._send(n, "Set_Controller_Mode",
                        {"Control_Mode": TORQUE_CONTROL, "Input_Mode": PASSTHROUGH})
             self._send(n, "Set_Input_Torque", {"Input_Torque": 0.0})
+            if self.send_errors > failed:
+                # CAN Simple acknowledges nothing: a lost Set_Controller_Mode would arm the
+                # drive in its boot mode, POSITION_CONTROL, with our torques a feed-forward.
+                raise LinkError(n, "BringUp", f"{self.send_errors - failed} of the bring-up's "
+                                              "frames could not be sent; not arming")
             self._send(n, "Set_Axis_State", {"Axis_Requested_State": CLOSED_LOOP_CONTROL})
         next_feed = self.clock() + _FEED_PERIOD
         while True:
@@ -195,9 +202,14 @@ class ODriveLink(Link):
 
     def _check_stream(self, deadline: float, next_feed: float) -> None:
         """Refuse a drive whose estimates come slower than ``encoder_ms`` says: measured over
-        the next STREAM_INTERVALS of them, the watchdog fed meanwhile."""
+        the next STREAM_INTERVALS of them, the watchdog fed meanwhile. The measurement has a
+        budget of its own (a slow stream needs time to show it is one), at least the
+        bring-up's."""
         for s in self.state.values():
             s.arrivals.clear()
+        start = self.clock()
+        deadline = max(deadline, start + 0.2 + 2 * (STREAM_INTERVALS + 2) *
+                       self.cfg.encoder_ms * 1e-3)
         while True:
             short = [n for n, s in self.state.items() if len(s.arrivals) <= STREAM_INTERVALS]
             if not short:
@@ -206,10 +218,12 @@ class ODriveLink(Link):
             if now >= deadline:
                 n = short[0]
                 got = len(self.state[n].arrivals)
-                raise LinkError(n, "BringUp", f"only {got} Get_Encoder_Estimates between "
-                                "CLOSED_LOOP_CONTROL and the end of the bring-up "
-                                f"({STREAM_INTERVALS + 1} measure the stream): is the drive's "
-                                "axis.config.can.encoder_msg_rate_ms 0 (off)? Set it to "
+                cause = "is the drive's axis.config.can.encoder_msg_rate_ms 0 (off)? Set it" \
+                    if got == 0 else "slower than link.encoder_ms says: set the drive's " \
+                                     "axis.config.can.encoder_msg_rate_ms"
+                raise LinkError(n, "BringUp", f"only {got} Get_Encoder_Estimates in "
+                                f"{(now - start) * 1e3:.0f} ms after CLOSED_LOOP_CONTROL "
+                                f"({STREAM_INTERVALS + 1} measure the stream): {cause} to "
                                 f"link.encoder_ms ({self.cfg.encoder_ms:g}) or use sampling: "
                                 "rtr")
             if now >= next_feed:

@@ -1,8 +1,8 @@
 """One-line mutations of the safety behaviours (issue 12's fifteen, then the following-error
 limit's two, two of udp_multicast's kernel filter, two of the feedback checks' order and
 count, five of the faults that are not a drive's report, seven of the velocity check, four of
-the cia402 SI units, two of the ODrive estimate stream, four of the restart interlock and
-three of the emulated ODrive's position control):
+the cia402 SI units, two of the ODrive estimate stream, four of the restart interlock,
+three of the emulated ODrive's position control, and five after the session's review):
 each applied alone must make its tests fail.
 
     .venv/bin/python scripts/mutations.py [--only N,N] [--list]
@@ -257,12 +257,12 @@ MUTATIONS = [
              ("tests/test_odrive_link.py::test_bring_up_with_no_stream_names_the_setting_that_is_"
               "off",)),
     Mutation("a trip keeps the restart interlock engaged", "sarcd/cli/daemon.py",
-             "        if rc == EXIT_OK:\n            interlock.release()\n",
-             "        if True:\n            interlock.release()\n",
+             "        if rc == EXIT_OK:\n            interlock.stopped()\n",
+             "        if True:\n            interlock.stopped()\n",
              ("tests/test_restart_interlock.py::test_a_trip_keeps_the_interlock_and_the_next_"
               "start_touches_no_drive",)),
     Mutation("an engaged interlock refuses the start", "sarcd/cli/daemon.py",
-             "            interlock.check()\n", "",
+             "        interlock.check()\n", "",
              ("tests/test_restart_interlock.py::test_a_crash_leaves_the_running_record_and_"
               "blocks_the_next_start",)),
     Mutation("the interlock is written before the run, so a crash leaves it",
@@ -274,7 +274,8 @@ MUTATIONS = [
              "        except json.JSONDecodeError:\n"
              "            return {\"unreadable\": text[:200]}\n",
              "        except json.JSONDecodeError:\n            return None\n",
-             ("tests/test_restart_interlock.py::test_an_unreadable_file_still_engages",)),
+             ("tests/test_restart_interlock.py::test_an_unreadable_file_still_engages_and_can_be_"
+              "cleared",)),
     Mutation("an ODrive armed in position control holds where it is",
              "drive_emulator/odrive_state.py",
              "            self.input_pos, self.vel_integrator, self.torque = pos, 0.0, 0.0\n",
@@ -297,6 +298,33 @@ MUTATIONS = [
              "\"Set_Controller_Mode\")\n",
              ("tests/test_odrive_link.py::test_another_hosts_control_frame_on_our_node_is_a_"
               "conflict",)),
+    Mutation("a run holds the interlock's lock: a second run on the file is refused",
+             "sarcd/cli/daemon.py",
+             "        interlock.acquire()  # another run on this file (or a clear) is refused from "
+             "here\n", "        pass\n",
+             ("tests/test_restart_interlock.py::test_a_second_run_or_a_clear_is_refused_while_a_"
+              "run_holds_the_interlock",)),
+    Mutation("an orderly end passes the next start only within the same boot",
+             "sarcd/daemon/interlock.py",
+             "                record.get(\"boot_id\") == boot_id():\n", "                True:\n",
+             ("tests/test_restart_interlock.py::test_after_an_orderly_end_a_start_passes_in_this_"
+              "boot_and_not_after_a_reboot",)),
+    Mutation("an ODrive bring-up frame that could not be sent stops the bring-up",
+             "sarcd/link/odrive.py", "            if self.send_errors > failed:\n",
+             "            if False:\n",
+             ("tests/test_odrive_link.py::test_a_bring_up_frame_that_could_not_be_sent_stops_the_"
+              "bring_up_before_arming",)),
+    Mutation("a cia402 gear ratio other than 1:1 is refused", "sarcd/link/cia402.py",
+             "        if gear is not None and (gear[0] != gear[1] or gear[0] == 0):\n",
+             "        if False:\n",
+             ("tests/test_cia402_units.py::test_the_factor_group_must_leave_the_motor_shaft_as_"
+              "it_is",)),
+    Mutation("a cia402 feed constant other than one revolution is refused",
+             "sarcd/link/cia402.py",
+             "        if feed[1] == 0 or not math.isclose(feed[0] / feed[1], one_rev, "
+             "rel_tol=1e-9):\n", "        if False:\n",
+             ("tests/test_cia402_units.py::test_the_factor_group_must_leave_the_motor_shaft_as_"
+              "it_is",)),
 ]
 
 
@@ -323,6 +351,9 @@ def run_tests(tree: Path, tests: tuple[str, ...]) -> tuple[bool, float, str]:
             name = ln.split()[1].split("[")[0].removeprefix("tests/")
             if name not in failed:
                 failed.append(name)
+    if p.returncode and not failed:  # not a test's failure: a name not found, an import
+        lines = [ln for ln in (p.stdout + p.stderr).splitlines() if ln.strip()]
+        failed = lines[-1:]
     return p.returncode == 0, time.monotonic() - t0, ", ".join(failed)
 
 

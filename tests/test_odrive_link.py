@@ -211,11 +211,15 @@ def test_bring_up_fails_fast_on_an_axis_error_that_clear_errors_does_not_clear()
     assert refusals == 1
 
 
-def refused_bring_up(drive: object, cfg: ODriveLinkConfig, timeout: float) -> LinkError:
-    """Node 0's bring-up against a drive so configured: the BringUp refusal it must end in."""
+def refused_bring_up(drive: object, cfg: ODriveLinkConfig, timeout: float,
+                     bus_of: Callable[[str], can.BusABC] | None = None,
+                     after: Callable[[dict[int, ODriveAxis]], None] | None = None) -> LinkError:
+    """Node 0's bring-up against a drive so configured (over ``bus_of(channel)``, a virtual
+    bus by default): the BringUp refusal it must end in. ``after(axes)`` looks at the drive
+    once the link has disarmed."""
     ch = new_channel()
-    with odrives(ch, (0,), drive):
-        bus = can.Bus(interface="virtual", channel=ch)
+    with odrives(ch, (0,), drive) as axes:
+        bus = bus_of(ch) if bus_of else can.Bus(interface="virtual", channel=ch)
         link = ODriveLink(bus, (0,), cfg)
         try:
             with pytest.raises(LinkError) as exc:
@@ -223,6 +227,8 @@ def refused_bring_up(drive: object, cfg: ODriveLinkConfig, timeout: float) -> Li
         finally:
             link.disarm()
             bus.shutdown()
+        if after:
+            after(axes)
     assert (exc.value.node, exc.value.kind) == (0, "BringUp") and not link.armed
     return exc.value
 
@@ -316,22 +322,18 @@ class LosesOneFrame(can.BusABC):
 def test_a_bring_up_frame_that_could_not_be_sent_stops_the_bring_up_before_arming():
     """CAN Simple acknowledges nothing: without Set_Controller_Mode the drive would arm in its
     boot mode, POSITION_CONTROL, holding its position against our torques."""
-    ch = new_channel()
-    with odrives(ch, (0,), drive_config("streamed")) as axes:
-        bus = LosesOneFrame(ch, PROTO.frame_id("Set_Controller_Mode", 0))
-        link = ODriveLink(bus, (0,), link_config("streamed"))
-        try:
-            with pytest.raises(LinkError) as exc:
-                link.arm(timeout=PATIENCE_S)
-        finally:
-            link.disarm()
-            bus.shutdown()
+    seen = {}
+
+    def after(axes: dict[int, ODriveAxis]) -> None:
         # The disarm's IDLE read by the drive: every frame sent is in by then.
         wait_until(lambda: axes[0].counts["Set_Axis_State"] >= 1, "the disarm's IDLE")
-        state, requests = axes[0].axis.state, axes[0].counts["Set_Axis_State"]
-    assert (exc.value.node, exc.value.kind) == (0, "BringUp") and not link.armed
-    assert exc.value.detail == "1 of the bring-up's frames could not be sent; not arming"
-    assert state == IDLE and requests == 1  # the disarm's IDLE only, never CLOSED_LOOP
+        seen.update(state=axes[0].axis.state, requests=axes[0].counts["Set_Axis_State"])
+
+    err = refused_bring_up(drive_config("streamed"), link_config("streamed"), PATIENCE_S,
+                           lambda ch: LosesOneFrame(ch, PROTO.frame_id("Set_Controller_Mode", 0)),
+                           after)
+    assert err.detail == "1 of the bring-up's frames could not be sent; not arming"
+    assert seen == {"state": IDLE, "requests": 1}  # the disarm's IDLE only, never CLOSED_LOOP
 
 
 @contextmanager

@@ -341,32 +341,28 @@ class Cia402Link(Link):
 
     def _pair(self, nid: int, index: int) -> tuple[int, int] | None:
         """Sub-indices 1 and 2 of a record as UNSIGNED32, or None where the drive has none."""
-        values = []
-        for sub in (1, 2):
-            try:
-                raw = self.n[nid].remote.sdo.upload(index, sub)
-            except SdoAbortedError as exc:
-                if exc.code in (ABORT_NO_OBJECT, ABORT_NO_SUBINDEX):
-                    return None
-                raise self._sdo_error(nid, f"read 0x{index:04X}:{sub}", exc) from None
-            except (SdoCommunicationError, can.CanError) as exc:
-                raise self._sdo_error(nid, f"read 0x{index:04X}:{sub}", exc) from None
-            values.append(int.from_bytes(raw[:4], "little"))
-        return values[0], values[1]
+        first, second = self._optional(nid, index, 1), self._optional(nid, index, 2)
+        if first is None or second is None:
+            return None
+        return int.from_bytes(first[:4], "little"), int.from_bytes(second[:4], "little")
 
-    def _unit(self, nid: int, index: int, decode: Callable[[int], Unit]) -> Unit | None:
-        """The drive's SI unit object, decoded; None where its dictionary has no such object.
-
-        Read by a plain upload: the object need not be in our EDS, only in the drive's.
-        """
+    def _optional(self, nid: int, index: int, sub: int) -> bytes | None:
+        """An object's bytes by a plain upload (it need not be in our EDS, only in the
+        drive's), or None where the drive's dictionary has no such object or sub-index."""
         try:
-            raw = self.n[nid].remote.sdo.upload(index, 0)
+            return self.n[nid].remote.sdo.upload(index, sub)
         except SdoAbortedError as exc:
             if exc.code in (ABORT_NO_OBJECT, ABORT_NO_SUBINDEX):
                 return None
-            raise self._sdo_error(nid, f"read 0x{index:04X}", exc) from None
+            raise self._sdo_error(nid, f"read 0x{index:04X}:{sub}", exc) from None
         except (SdoCommunicationError, can.CanError) as exc:
-            raise self._sdo_error(nid, f"read 0x{index:04X}", exc) from None
+            raise self._sdo_error(nid, f"read 0x{index:04X}:{sub}", exc) from None
+
+    def _unit(self, nid: int, index: int, decode: Callable[[int], Unit]) -> Unit | None:
+        """The drive's SI unit object, decoded; None where its dictionary has no such object."""
+        raw = self._optional(nid, index, 0)
+        if raw is None:
+            return None
         if len(raw) != 4:
             raise LinkError(nid, "BadParameter", f"0x{index:04X} is {len(raw)} bytes, not an "
                                                  "UNSIGNED32")

@@ -211,14 +211,16 @@ def test_an_sdo_abort_other_than_no_object_stops_the_bring_up(make_rig) -> None:
     assert "0x60A9" in err.value.detail and "0x06010001" in err.value.detail
 
 
-def add_pair(drive: Cia402Drive, index: int, first: int, second: int) -> None:
+def add_pair(drive: Cia402Drive, index: int, first: int, second: int | None) -> None:
     """A factor-group record (0x6091 gear ratio, 0x6092 feed constant) in the drive's
-    dictionary, as a drive that has one would."""
+    dictionary, as a drive that has one would (``second`` None: a record without sub 2)."""
     record = objectdictionary.ODRecord("factor", index)
     count = objectdictionary.ODVariable("count", index, 0)
     count.data_type, count.access_type, count.default = objectdictionary.UNSIGNED8, "ro", 2
     record.add_member(count)
     for sub, value in ((1, first), (2, second)):
+        if value is None:
+            continue
         var = objectdictionary.ODVariable(f"sub{sub}", index, sub)
         var.data_type, var.access_type, var.default = objectdictionary.UNSIGNED32, "rw", value
         record.add_member(var)
@@ -233,7 +235,8 @@ def add_pair(drive: Cia402Drive, index: int, first: int, second: int) -> None:
     ((0, 0), None, None, "0x6091 gear ratio is 0:0"),
     (None, (1, 1), None, "0x6092 feed constant is 1 per 1 revolutions, but a revolution is "
                          "16384 position steps (increments)"),
-    (None, (360, 1), 0xFF410000, "but a revolution is 3600 position steps (0.1 deg)"),
+    (None, (360, 1), 0xFF410000, "0x6092 feed constant is 360 per 1 revolutions, but a "
+                                 "revolution is 3600 position steps (0.1 deg): set it so"),
 ])
 def test_the_factor_group_must_leave_the_motor_shaft_as_it_is(make_rig, gear, feed, position,
                                                                refused):
@@ -251,3 +254,30 @@ def test_the_factor_group_must_leave_the_motor_shaft_as_it_is(make_rig, gear, fe
     assert (err.value.node, err.value.kind) == (1, "BadParameter")
     assert refused in err.value.detail, err.value.detail
     assert not rig.drives[0].power.output_on
+
+
+def test_a_factor_group_record_without_its_second_sub_index_is_refused(make_rig) -> None:
+    rig = make_rig()
+    add_pair(rig.drives[0], 0x6091, 1, None)
+    with pytest.raises(LinkError) as err:
+        rig.link.arm(ARM_S)
+    assert (err.value.node, err.value.kind) == (1, "BadParameter")
+    assert err.value.detail == "0x6091 has sub-index 1 but not 2"
+
+
+def test_an_sdo_timeout_on_an_optional_object_names_node_object_and_sub(make_rig) -> None:
+    """A drive that does not answer for 0x60A8 (not an abort): a timeout, not "no object"."""
+    rig = make_rig(Cia402LinkConfig(sdo_timeout=1.0))
+    drive = rig.drives[0]
+    serve_request = drive.node.sdo.on_request
+
+    def deaf_to_60a8(can_id: int, data: bytearray, timestamp: float) -> None:
+        if bytes(data[1:3]) != (0x60A8).to_bytes(2, "little"):
+            serve_request(can_id, data, timestamp)
+
+    drive.node.sdo.on_request = deaf_to_60a8
+    with pytest.raises(LinkError) as err:
+        rig.link.arm(ARM_S)
+    assert (err.value.node, err.value.kind) == (1, "SdoTimeout")
+    assert err.value.detail.startswith("read 0x60A8:0: ")
+    assert not drive.power.output_on

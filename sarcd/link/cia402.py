@@ -342,8 +342,12 @@ class Cia402Link(Link):
     def _pair(self, nid: int, index: int) -> tuple[int, int] | None:
         """Sub-indices 1 and 2 of a record as UNSIGNED32, or None where the drive has none."""
         first, second = self._optional(nid, index, 1), self._optional(nid, index, 2)
-        if first is None or second is None:
+        if first is None and second is None:
             return None
+        if first is None or second is None:
+            raise LinkError(nid, "BadParameter", f"0x{index:04X} has sub-index "
+                                                 f"{1 if second is None else 2} but not "
+                                                 f"{2 if second is None else 1}")
         return int.from_bytes(first[:4], "little"), int.from_bytes(second[:4], "little")
 
     def _optional(self, nid: int, index: int, sub: int) -> bytes | None:

@@ -107,20 +107,16 @@ class MessageLayout:
             if is_float:
                 word |= _U32.unpack(_F32.pack(v))[0] << start
                 continue
-            if checked:
-                if not math.isfinite(v):
-                    raise FrameError("encode", f"{self.name}.{name} is not finite: {v}")
-                if not lo <= v <= hi:
-                    raise FrameError("encode", f"{self.name}.{name}={v} outside "
-                                               f"[{s.minimum}, {s.maximum}]")
-                raw = round((v - offset) / scale)
-            elif scale == 1 and offset == 0:
+            if not checked and scale == 1 and offset == 0:
                 raw = int(v)
                 if raw != v:
                     raise FrameError("encode", f"{self.name}.{name}={v} is not an integer")
-            else:  # a scaled integer (ODrive's feed-forwards): the nearest step
+            else:  # checked, or a scaled integer (ODrive's feed-forwards): the nearest step
                 if not math.isfinite(v):
                     raise FrameError("encode", f"{self.name}.{name} is not finite: {v}")
+                if checked and not lo <= v <= hi:
+                    raise FrameError("encode", f"{self.name}.{name}={v} outside "
+                                               f"[{s.minimum}, {s.maximum}]")
                 raw = round((v - offset) / scale)
             if not raw_min <= raw <= raw_max:
                 raise FrameError("encode", f"{self.name}.{name}={v} does not fit "

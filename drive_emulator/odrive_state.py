@@ -121,6 +121,11 @@ class ODriveState:
         self.last_feed = now
 
     @property
+    def torque_limit(self) -> float:
+        """Nm: the current limit (Set_Limits changes it) through the torque constant."""
+        return self.current_limit * self.p.torque_constant
+
+    @property
     def closes_velocity_loop(self) -> bool:
         """Armed in VELOCITY_CONTROL or POSITION_CONTROL: a controller with state, stepped at
         its own period."""
@@ -223,8 +228,7 @@ class ODriveState:
         if self.p.enable_torque_mode_vel_limit:
             g = self.vel_gain
             t = _clamp(t, (-self.vel_limit - vel) * g, (self.vel_limit - vel) * g)
-        limit = self.current_limit * self.p.torque_constant
-        return _clamp(t, -limit, limit)
+        return _clamp(t, -self.torque_limit, self.torque_limit)
 
     def control(self, pos: float, vel: float, dt: float = CONTROLLER_PERIOD) -> float:
         """One controller period in VELOCITY_CONTROL or POSITION_CONTROL at position ``pos``
@@ -236,7 +240,7 @@ class ODriveState:
             vel_des = _clamp(vel_des, -self.vel_limit, self.vel_limit)
         v_err = vel_des - vel
         t = self.input_torque + self.vel_gain * v_err + self.vel_integrator
-        limit = self.current_limit * self.p.torque_constant
+        limit = self.torque_limit
         if abs(t) > limit:
             t = _clamp(t, -limit, limit)
             self.vel_integrator *= 0.99  # the firmware's anti-windup

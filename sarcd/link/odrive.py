@@ -189,16 +189,22 @@ class ODriveLink(Link):
                 n = pending[0]
                 raise LinkError(n, "BringUp", f"not in CLOSED_LOOP_CONTROL within "
                                               f"{timeout:g} s: {self._why(n)}")
-            if now >= next_feed:
-                for m in self.nodes:
-                    self._send(m, "Set_Input_Torque", {"Input_Torque": 0.0})
-                next_feed = now + _FEED_PERIOD
-            self._receive(min(0.005, max(0.0, min(deadline, next_feed) - now)))
+            next_feed = self._fed_wait(now, deadline, next_feed)
         if self.cfg.sampling == "streamed":
             self._check_stream(deadline, next_feed)
         self.armed = True
         log.info("ODrive nodes %s armed (TORQUE_CONTROL, PASSTHROUGH, %s sampling)",
                  ", ".join(map(str, self.nodes)), self.cfg.sampling)
+
+    def _fed_wait(self, now: float, deadline: float, next_feed: float) -> float:
+        """One wait of the bring-up: zero torque to every node when the watchdog's feed is
+        due, then what arrives until the next feed or the deadline; the next feed's time."""
+        if now >= next_feed:
+            for m in self.nodes:
+                self._send(m, "Set_Input_Torque", {"Input_Torque": 0.0})
+            next_feed = now + _FEED_PERIOD
+        self._receive(min(0.005, max(0.0, min(deadline, next_feed) - now)))
+        return next_feed
 
     def _check_stream(self, deadline: float, next_feed: float) -> None:
         """Refuse a drive whose estimates come slower than ``encoder_ms`` says: measured over
@@ -226,11 +232,7 @@ class ODriveLink(Link):
                                 f"({STREAM_INTERVALS + 1} measure the stream): {cause} to "
                                 f"link.encoder_ms ({self.cfg.encoder_ms:g}) or use sampling: "
                                 "rtr")
-            if now >= next_feed:
-                for m in self.nodes:
-                    self._send(m, "Set_Input_Torque", {"Input_Torque": 0.0})
-                next_feed = now + _FEED_PERIOD
-            self._receive(min(0.005, max(0.0, min(deadline, next_feed) - now)))
+            next_feed = self._fed_wait(now, deadline, next_feed)
         for n, s in self.state.items():
             t = list(s.arrivals)
             interval = statistics.median(b - a for a, b in itertools.pairwise(t))

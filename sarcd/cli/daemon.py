@@ -114,14 +114,21 @@ RUN_ONLY = {"config": "--config", "duration": "--duration", "summary": "--summar
             "restart_interlock": "--restart-interlock"}
 
 
+def refused_run_flags(args: Any, what: str, flags: dict[str, str]) -> bool:
+    """Log, and say, whether any of ``flags`` (argument name -> flag) was given to an action
+    that runs nothing, so would silently ignore them."""
+    given = [flag for name, flag in flags.items()
+             if getattr(args, name) is not None and getattr(args, name) is not False]
+    if given:
+        log.error("%s and runs nothing: %s %s not apply", what, ", ".join(given),
+                  "does" if len(given) == 1 else "do")
+    return bool(given)
+
+
 def check_only(args: Any) -> int:
     """--check-config FILE: the configuration sarcd would start with (FILE and the flags),
     validated; no bus is opened."""
-    given = [flag for name, flag in RUN_ONLY.items()
-             if getattr(args, name) is not None and getattr(args, name) is not False]
-    if given:
-        log.error("--check-config validates a configuration and runs nothing: %s %s not "
-                  "apply", ", ".join(given), "does" if len(given) == 1 else "do")
+    if refused_run_flags(args, "--check-config validates a configuration", RUN_ONLY):
         return EXIT_USAGE
     try:
         build_config(args, args.check_config)
@@ -134,11 +141,8 @@ def check_only(args: Any) -> int:
 
 def clear_interlock(args: Any) -> int:
     """--clear-interlock FILE: the operator's acknowledgement of the last run's end."""
-    given = [flag for name, flag in {**RUN_ONLY, "check_config": "--check-config"}.items()
-             if getattr(args, name) is not None and getattr(args, name) is not False]
-    if given:
-        log.error("--clear-interlock clears an interlock and runs nothing: %s %s not apply",
-                  ", ".join(given), "does" if len(given) == 1 else "do")
+    if refused_run_flags(args, "--clear-interlock clears an interlock",
+                         {**RUN_ONLY, "check_config": "--check-config"}):
         return EXIT_USAGE
     interlock = RestartInterlock(Path(args.clear_interlock))
     try:

@@ -75,6 +75,18 @@ def check_nodes(profile: str, nodes: tuple[int, ...], source: str, key: str) -> 
 
 
 INHERITED = tuple(f.name for f in fields(DriveSections))
+# The native drive's watchdog, heartbeat and injected faults; a CiA 402 drive has its own
+# (profile.sync_timeout_ms, heartbeat_ms), an ODrive its own, and neither injects faults.
+NATIVE_SECTIONS = {"drive": DriveParams(), "faults": FaultConfig()}
+
+
+def refuse_native_sections(profile: str, sections: DriveSections, prefix: str) -> None:
+    """A native-only section set in another profile would be silently ignored: refused."""
+    for name, default in NATIVE_SECTIONS.items():
+        if getattr(sections, name) != default:
+            raise ConfigError("", f"{prefix}{name}", f"the {profile} profile does not use the "
+                                                     f"native drive's {name}: section (its "
+                                                     "drive's own parameters are under profile:)")
 
 
 @dataclass(frozen=True)
@@ -95,6 +107,10 @@ class EmulatorConfig(DriveSections):
     def __post_init__(self) -> None:
         if self.profile.kind == "odrive" and self.profile.params.plant != PlantParams():
             raise ConfigError("", "profile.plant", "the plant is the top-level plant: section")
+        if self.profile.kind != "native":
+            refuse_native_sections(self.profile.kind, self, "")
+            for n, a in enumerate(self.axes):
+                refuse_native_sections(self.profile.kind, a, f"axes[{n}].")
         if self.axes:
             # drives_of() would keep one of them: refused, as sarcd refuses it.
             config.refuse_repeated_nodes([a.node_id for a in self.axes])

@@ -109,6 +109,37 @@ def test_emulator_profile_and_its_node_range(capsys: pytest.CaptureFixture[str])
                           "--inject", "fault_at_s=1"]) == 2
 
 
+@pytest.mark.parametrize(("data", "key"), [
+    ({"profile": {"kind": "cia402"}, "drive": {"watchdog_ms": 20.0}}, "drive"),
+    ({"profile": {"kind": "odrive"}, "faults": {"drop_fraction": 0.5}}, "faults"),
+    ({"profile": {"kind": "cia402"}, "axes": [{"node_id": 1},
+                                              {"node_id": 2, "faults": {"fault_at_s": 1.0}}]},
+     "axes[1].faults"),
+    ({"profile": {"kind": "odrive"}, "axes": [{"node_id": 3, "drive": {"overcurrent": 20.0}}]},
+     "axes[0].drive"),
+    ({"profile": {"kind": "odrive", "plant": {"current_limit": 5.0}}}, "profile.plant"),
+])
+def test_emulator_refuses_what_the_profile_would_ignore(data: dict[str, Any], key: str) -> None:
+    # The native drive's watchdog and injected faults, under a profile that has neither, would
+    # leave an operator believing a watchdog of 20 ms or a 50 % feedback loss is on.
+    with pytest.raises(ConfigError) as e:
+        config.from_dict(EmulatorConfig, data, "emulator.yaml")
+    assert e.value.key == key
+    native = {k: v for k, v in data.items() if k != "profile"}
+    if "plant" not in data["profile"]:  # the same sections are the native drive's own
+        config.from_dict(EmulatorConfig, native, "emulator.yaml")
+
+
+def test_emulator_refuses_native_sections_under_a_profile_flag(
+        tmp_path: Any, capsys: pytest.CaptureFixture[str]) -> None:
+    cfg = tmp_path / "emulator.yaml"
+    cfg.write_text("drive: {watchdog_ms: 20}\n")
+    assert emulator.main(["--interface", "virtual", "--config", str(cfg), "--profile",
+                          "cia402", "--duration", "0.1"]) == 2
+    assert f"{cfg} with --profile cia402: drive: the cia402 profile does not use the native " \
+        "drive's drive: section" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("profile", ["cia402", "odrive"])
 def test_emulator_serves_the_profile_and_reports_by_node(
         profile: str, capsys: pytest.CaptureFixture[str]) -> None:

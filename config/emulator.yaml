@@ -10,6 +10,7 @@ drive:
   watchdog_ms: 50.0         # ms without a valid CurrentCommand -> output off, CommandTimeout
   heartbeat_hz: 10.0        # Hz, DriveStatus
   overcurrent: null         # A, a set-point beyond this trips OverCurrent (null = clamp only)
+  position_offset: 0        # counts, Position at the motor's q = 0; rolls over at INT32's ends
 
 plant:
   rate_hz: 20000.0          # Hz, plant integration and velocity tracker

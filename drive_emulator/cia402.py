@@ -28,6 +28,7 @@ from drive_emulator.plant_clock import PlantClock
 from sarcd.link.cia402 import DEFAULT_EDS
 from sarcd.link.cia402_units import Unit, UnitError, position_unit, velocity_unit
 from sarcd.link.pdo_codec import MappingError, PdoCodec, entries_from_od
+from sarcd.plant.encoder import wrap_int32
 from sarcd.plant.plant import Plant, PlantParams
 from sarcd.schema import option
 
@@ -77,6 +78,10 @@ class Cia402Config:
     velocity_unit: int | None = option(None, ge=0, le=2**32 - 1,
                                        doc="SI unit velocity 0x60A9, e.g. 0xFDB44700 = 0.001 "
                                            "rpm; null = no 0x60A9, 0x606C in increments/s")
+    position_offset: int = option(0, unit="0x6064's unit", ge=-2**31, le=2**31 - 1,
+                                  doc="position actual value 0x6064 at the motor's q = 0 (an "
+                                      "absolute multi-turn encoder reads wherever its axis "
+                                      "stands); 0x6064 rolls over at the INT32 limits")
 
     def __post_init__(self) -> None:
         for name, decode in (("position_unit", position_unit), ("velocity_unit", velocity_unit)):
@@ -464,12 +469,12 @@ class Cia402Drive:
         self.plant_clock.advance_to(now, self.output_current)
 
     def _position_actual(self) -> int:
-        if self._position_scale is None:
-            return self.plant.feedback().counts
-        # The encoder's count, expressed in the unit: a drive in 0.1 degree with a 16384-count
-        # encoder still resolves only what its encoder does.
-        q = self.plant.feedback().counts * self.encoder.rad_per_count
-        return max(-2**31, min(2**31 - 1, round(q / self._position_scale)))
+        position = self.plant.feedback().counts
+        if self._position_scale is not None:
+            # The encoder's count, expressed in the unit: a drive in 0.1 degree with a
+            # 16384-count encoder still resolves only what its encoder does.
+            position = round(position * self.encoder.rad_per_count / self._position_scale)
+        return wrap_int32(position + self.cfg.position_offset)
 
     def _velocity_actual(self) -> int:
         scale = self._velocity_scale or self.encoder.rad_per_count

@@ -25,6 +25,10 @@ class DriveParams:
     overcurrent: float | None = option(None, unit="A", gt=0.0,
                                        doc="a set-point beyond this trips OverCurrent "
                                            "(latched); null = only clamp to the limit")
+    position_offset: int = option(0, unit="counts", ge=-2**31, le=2**31 - 1,
+                                  doc="Position at the motor's q = 0 (an absolute multi-turn "
+                                      "encoder reads wherever its axis stands); Position rolls "
+                                      "over at the INT32 limits, as a drive's register does")
 
 
 @dataclass(frozen=True)

@@ -24,6 +24,7 @@ from drive_emulator.plant_clock import PlantClock
 from sarcd.frames.native import FrameError, Protocol
 from sarcd.frames.states import DriveFault, DriveState
 from sarcd.host.rt import freeze_heap
+from sarcd.plant.encoder import wrap_int32
 from sarcd.plant.plant import Plant
 
 log = logging.getLogger("drive-emulator")
@@ -157,6 +158,7 @@ class DriveNode:
             counts += plan.spike
             if plan.velocity_extreme:
                 velocity = self._vmax if velocity >= 0 else -self._vmax
+        counts = wrap_int32(counts + self.cfg.drive.position_offset)
         data = self._fb.encode({
             "Position": counts, "Velocity": velocity,
             "Counter": counter, "Enabled": int(self.state == ENABLED),

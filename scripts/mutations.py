@@ -2,7 +2,8 @@
 limit's two, two of udp_multicast's kernel filter, two of the feedback checks' order and
 count, five of the faults that are not a drive's report, seven of the velocity check, four of
 the cia402 SI units, two of the ODrive estimate stream, four of the restart interlock,
-three of the emulated ODrive's position control, and five after the session's review):
+three of the emulated ODrive's position control, five after the session's review,
+three of the INT32 position's roll-over and one of the emulator's profile sections):
 each applied alone must make its tests fail.
 
     .venv/bin/python scripts/mutations.py [--only N,N] [--list]
@@ -325,6 +326,25 @@ MUTATIONS = [
              "rel_tol=1e-9):\n", "        if False:\n",
              ("tests/test_cia402_units.py::test_the_factor_group_must_leave_the_motor_shaft_as_"
               "it_is",)),
+    Mutation("the native link extends Position across its INT32 roll-over",
+             "sarcd/link/native.py",
+             "        count = self._unwrap[node](int(fb[\"Position\"]))\n",
+             "        count = int(fb[\"Position\"])\n",
+             ("tests/test_position_wrap.py::test_the_native_axis_tracks_across_the_roll_over_as_"
+              "without_it",)),
+    Mutation("the cia402 link extends 0x6064 across its INT32 roll-over", "sarcd/link/cia402.py",
+             "        pos = node.unwrap(pos)\n", "",
+             ("tests/test_position_wrap.py::test_the_cia402_axis_reads_across_the_roll_over",)),
+    Mutation("the extension takes the nearest count, not the raw step", "sarcd/plant/encoder.py",
+             "            self._total += wrap_int32(raw - last)\n",
+             "            self._total += raw - last\n",
+             ("tests/test_encoder.py::test_the_count_is_extended_across_the_roll_over_both_ways",
+              "tests/test_position_wrap.py::test_the_native_axis_tracks_across_the_roll_over_as_"
+              "without_it")),
+    Mutation("the emulator refuses the native drive's sections under another profile",
+             "drive_emulator/config.py",
+             "        if self.profile.kind != \"native\":\n", "        if False:\n",
+             ("tests/test_link_config.py::test_emulator_refuses_what_the_profile_would_ignore",)),
 ]
 
 

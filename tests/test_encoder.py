@@ -1,4 +1,5 @@
-"""Encoder quantisation and the drive's velocity tracker."""
+"""Encoder quantisation, the drive's INT32 position register and its extension across the
+roll-over, and the drive's velocity tracker."""
 
 from __future__ import annotations
 
@@ -6,7 +7,14 @@ import math
 
 import pytest
 
-from sarcd.plant.encoder import EncoderParams, VelocityTracker, counts, position_from_counts
+from sarcd.plant.encoder import (
+    CountUnwrap,
+    EncoderParams,
+    VelocityTracker,
+    counts,
+    position_from_counts,
+    wrap_int32,
+)
 
 
 def test_counts_quantise_and_centre_round_trips() -> None:
@@ -40,3 +48,34 @@ def test_no_lag_under_constant_acceleration() -> None:
     # A type-2 loop would lag by 2 a / w = 0.1 rad/s here; the type-3 loop does not.
     est, true = _track(10.0, 0.0, 0.5)
     assert abs(est - true) < 0.02
+
+
+def test_the_int32_register_rolls_over_at_its_limits() -> None:
+    top, bottom = 2**31 - 1, -2**31
+    assert [wrap_int32(n) for n in (0, top, top + 1, top + 2, bottom, bottom - 1)] == \
+        [0, top, bottom, bottom + 1, bottom, top]
+    assert wrap_int32(5 * 2**32 + 7) == 7 and wrap_int32(-3 * 2**32 - 7) == -7
+
+
+def test_the_count_is_extended_across_the_roll_over_both_ways() -> None:
+    top, bottom = 2**31 - 1, -2**31
+    for true in ([top - 2, top, top + 1, top + 5000, top + 1, top - 3, top + 3 + 2**30],
+                 [bottom + 1, bottom, bottom - 1, bottom - 2**30, bottom - 2**31 + 1],
+                 [5, 5 - 2**31 + 1, 5]):  # the largest step either way
+        u = CountUnwrap()
+        # Each reading is the register's; what comes out is the count the axis really made.
+        assert [u(wrap_int32(n)) for n in true] == true
+
+
+def test_the_first_reading_is_taken_as_it_is() -> None:
+    u = CountUnwrap()
+    assert u(2**31 - 1) == 2**31 - 1  # not moved towards zero
+    v = CountUnwrap()
+    assert v(-2**31) == -2**31
+
+
+def test_a_garbage_reading_does_not_move_the_next_true_one() -> None:
+    u = CountUnwrap()
+    assert u(2**31 - 10) == 2**31 - 10
+    assert u(-12345) == 2**32 - 12345  # the spike, taken as the nearest it could be
+    assert u(wrap_int32(2**31 + 10)) == 2**31 + 10

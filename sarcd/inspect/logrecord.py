@@ -17,7 +17,7 @@ import numpy as np
 
 from sarcd.control import trajectory
 from sarcd.inspect.decode import Decoded
-from sarcd.plant.encoder import position_from_counts
+from sarcd.plant.encoder import CountUnwrap, position_from_counts
 from sarcd.results.record import COLUMNS
 
 
@@ -30,6 +30,7 @@ def from_frames(frames: Iterable[Decoded], node: int, counts_per_rev: int, perio
     k: int | None = None
     last_counter = 0
     rows: list[dict[str, float]] = []
+    unwrap = CountUnwrap()  # as the link extends Position across its roll-over
     for d in frames:
         if d.error is not None or d.node != node:
             continue
@@ -47,7 +48,7 @@ def from_frames(frames: Iterable[Decoded], node: int, counts_per_rev: int, perio
             last_counter = c
             t = k * period
             ref = ref_of(t)
-            q = position_from_counts(int(fb["Position"]), counts_per_rev)
+            q = position_from_counts(unwrap(int(fb["Position"])), counts_per_rev)
             rows.append({"t": t, "qd": ref.q, "qd_dot": ref.v, "q": q, "qdot": fb["Velocity"],
                          "i": v["Current"], "e": q - ref.q, **est})
     return {c: np.array([r.get(c, math.nan) for r in rows], dtype=float) for c in COLUMNS}

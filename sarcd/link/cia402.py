@@ -20,7 +20,7 @@ import math
 import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import can
@@ -33,7 +33,7 @@ from sarcd.frames.codec import DBC_DIR
 from sarcd.link.base import FrameSpec, Link, LinkError, Sample
 from sarcd.link.cia402_units import Unit, UnitError, position_unit, velocity_unit
 from sarcd.link.pdo_codec import PdoCodec, entries_from_od
-from sarcd.plant.encoder import position_from_counts
+from sarcd.plant.encoder import CountUnwrap, position_from_counts
 from sarcd.schema import option
 
 log = logging.getLogger("sarcd.cia402")
@@ -127,6 +127,7 @@ class _Node:
     velocity_unit: Unit | None = None  # None: 0x606C in increments/s (no 0x60A9)
     rated_torque: float = 0.0  # Nm
     tpdo1: tuple[int, int] | None = None  # this cycle's (statusword, position)
+    unwrap: CountUnwrap = field(default_factory=CountUnwrap)  # 0x6064 across its roll-over
     tpdo2: tuple[int, int] | None = None  # (velocity, torque)
     t_rx: float = 0.0
     emcy: int = 0  # the last EMCY's code until an error reset
@@ -491,6 +492,7 @@ class Cia402Link(Link):
         why = None if enabled else f"statusword 0x{sw:04X}: {state}" + (
             ", bit 12 clear: not following the target torque" if state == "OPERATION ENABLED"
             else "")
+        pos = node.unwrap(pos)
         q = position_from_counts(pos, node.counts_per_rev) if node.position_unit is None \
             else pos * node.position_unit.scale
         qdot = vel * 2.0 * math.pi / node.counts_per_rev if node.velocity_unit is None \

@@ -17,7 +17,7 @@ import can
 from sarcd.frames.native import FrameError, Protocol, SignalCodec
 from sarcd.frames.states import DriveFault, DriveState
 from sarcd.link.base import FrameSpec, Link, LinkError, Sample
-from sarcd.plant.encoder import position_from_counts
+from sarcd.plant.encoder import CountUnwrap, position_from_counts
 
 BROADCAST = 0  # the node field of the Sync: every drive answers it
 DRIVE_HEARTBEAT_MAX_HZ = 100.0  # the DBC's DriveStatus rate bound, for the bus-load check
@@ -33,6 +33,7 @@ class NativeLink(Link):
         self.status_rate_hz = status_rate_hz
         self.proto = proto or Protocol()
         self.counts_per_rev = dict(counts_per_rev)
+        self._unwrap = {n: CountUnwrap() for n in self.counts_per_rev}  # Position's roll-over
         self._counter = 0  # the last Sync's, echoed by the feedback that answers it
         self._synced = False  # a Sync went out (its counter is then in _counter)
         self._enabled: set[int] = set()  # nodes commanded on since the last disarm
@@ -126,7 +127,8 @@ class NativeLink(Link):
             fault = ("EncoderError", "drive reports an encoder error")
         elif fb["Fault"]:
             fault = ("DriveFault", "feedback carries the drive's fault bit")
-        return Sample(position_from_counts(int(fb["Position"]), self.counts_per_rev[node]),
+        count = self._unwrap[node](int(fb["Position"]))
+        return Sample(position_from_counts(count, self.counts_per_rev[node]),
                       fb["Velocity"], t_rx, bool(fb["Enabled"]), fault)
 
     def _classify(self, msg: can.Message) -> tuple[int, dict[str, float]] | None:

@@ -26,6 +26,40 @@ def counts(params: EncoderParams, q: float) -> int:
     return math.floor(q / params.rad_per_count)
 
 
+INT32_SPAN = 2**32
+
+
+def wrap_int32(count: int) -> int:
+    """What a drive's INT32 position register holds for ``count``: it rolls over from
+    2^31 - 1 to -2^31, as a 32-bit counter does (at 2^24 counts/rev after 128 revolutions)."""
+    return (count + 2**31) % INT32_SPAN - 2**31
+
+
+class CountUnwrap:
+    """A drive's INT32 position count, extended across its roll-over, as a motion controller
+    extends a hardware counter: each reading is taken as the one nearest the last (a step of
+    under 2^31 counts between two readings). The first reading is taken as it is.
+
+    A garbage reading (a spike the axis then refuses as implausible) moves the count it
+    extends from, not the result: the next true reading comes out where it is, unless the
+    garbage was about 2^31 counts off, which can shift it by one whole span; the step test
+    of the axis refuses that jump too."""
+
+    __slots__ = ("_last", "_total")
+
+    def __init__(self) -> None:
+        self._last: int | None = None
+        self._total = 0
+
+    def __call__(self, raw: int) -> int:
+        last, self._last = self._last, raw
+        if last is None:
+            self._total = raw
+        else:
+            self._total += wrap_int32(raw - last)
+        return self._total
+
+
 def position_from_counts(count: int, counts_per_rev: int) -> float:
     """Centre of the count's interval: the unbiased position for a floor quantiser.
 

@@ -344,6 +344,9 @@ def converge_profile(profile: str, bus: rig.Bus, out: Path, rate: float, emu: li
     captured by can-utils' ``candump -L``: ``candump_log`` in the result."""
     sarcd = read_config(SARCD_EXTRA)
     drive = read_config(emu)
+    # The native drive's section is refused under another profile: its watchdog becomes the
+    # CiA 402 drive's SYNC timeout (an ODrive has its own).
+    native = drive.pop("drive", {})
     # The emulated guest stalls a process for 0.6 s at times (tests/test_odrive_vcan.py): its
     # heartbeat watches get ten times the host's slack; the loop's own misses stay as
     # configured (sarcd-guest.yaml).
@@ -354,7 +357,7 @@ def converge_profile(profile: str, bus: rig.Bus, out: Path, rate: float, emu: li
                          "state_timeout": min(2.0 * slow, top["state_timeout"]),
                          "consumer_ms": round(300 * slow)}
         drive["profile"] = {"kind": "cia402", "sync_timeout_ms":
-                            drive.get("drive", {}).get("watchdog_ms", 50.0) * slow}
+                            native.get("watchdog_ms", 50.0) * slow}
     else:
         sarcd["link"] = {"kind": "odrive", "encoder_ms": 1e3 / rate, "heartbeat_ms": 20.0,
                          "sampling": sampling, "heartbeat_timeout": 0.5 * slow}

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -163,3 +164,16 @@ def test_answer_time_times_the_emulator_and_the_bare_peer(tmp_path: Path) -> Non
     bad = subprocess.run([sys.executable, str(ROOT / "bench" / "answer_time.py"), "--axes", "0"],
                          cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "--axes" in bad.stderr
+
+
+def test_uml_runs_a_command_on_a_real_vcan0_and_returns_its_status(tmp_path: Path) -> None:
+    uml = ROOT / "bench" / "uml.sh"
+    assert subprocess.run(["sh", str(uml)], capture_output=True).returncode == 2  # usage
+    if not shutil.which("linux.uml"):
+        pytest.skip("user-mode-linux is not installed (apt-get install user-mode-linux)")
+    p = subprocess.run(["sh", str(uml), "ip -o link show vcan0; pwd; exit 3"],
+                       cwd=tmp_path, capture_output=True, text=True,
+                       timeout=300)
+    assert p.returncode == 3, p.stderr
+    assert "vcan0" in p.stdout and "UP" in p.stdout, p.stdout
+    assert str(ROOT) in p.stdout  # the command runs in the checkout, seen through hostfs

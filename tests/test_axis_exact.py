@@ -228,6 +228,7 @@ def test_a_stuck_offset_the_step_test_comes_to_accept_trips_following_error() ->
     (1 rad from a reference near 0) stops the axis before the law acts on it."""
     a, _ = axis(max_following_error=1.0)
     held, _ = a.update(0, 0.0, at(0.0))
+    a.book()
     assert a.update(1, PERIOD, at(2.0)) == (held, False)
     assert a.update(2, 2 * PERIOD, at(2.0)) == (held, False)
     assert a.plausible(3, at(2.0))  # the gap the limit closes
@@ -281,6 +282,7 @@ def test_the_record_keeps_what_it_is_told(keep: int | None) -> None:
     a = Axis(AxisConfig(), PERIOD, 5, keep, lambda *args: None)
     for k in range(12):
         a.update(k, k * PERIOD, at(0.0))
+        a.book()
     assert a.recorder.maxlen == keep and len(a.recorder) == (12 if keep is None else 7)
 
 
@@ -297,6 +299,7 @@ def test_the_summary_has_the_record_figures_and_the_counters_not_a_stuck_time() 
     a.update(1, 1 * PERIOD, at(0.0, 2 * VMAX))
     for k in range(2, 40):
         a.update(k, k * PERIOD, at(0.0))  # standing still: the law sees itself stuck
+        a.book()
     a.fault = "DriveFault"
     a.latency.add(120.0)
     s = a.summary()
@@ -498,3 +501,19 @@ def test_a_window_that_travels_less_than_100_counts_is_not_judged() -> None:
     a, _ = axis()
     with pytest.raises(AxisFaultError):
         moving(a, 400, 0.8, -0.8)  # 0.042 rad
+
+
+def test_the_record_row_waits_for_book_and_is_written_once() -> None:
+    """The row and the period's figures come after the cycle's commands (Daemon.cycle calls
+    book() once they are out); a cycle without a fresh update books nothing."""
+    a, _ = axis()
+    current, fresh = a.update(0, 0.0, at(0.01))
+    assert fresh and len(a.recorder) == 0 and a.period_figures._n == 0
+    a.book()
+    a.book()
+    assert len(a.recorder) == 1 and a.period_figures._n == 1
+    assert a.period_figures.take()["CurrentPeak"] == abs(current) > 0.0
+    assert a.recorder.columns()["i"][0] == current and a.recorder.columns()["q"][0] == 0.01
+    a.update(1, PERIOD, None)  # a miss: held, nothing to book
+    a.book()
+    assert len(a.recorder) == 1

@@ -62,6 +62,7 @@ class Axis:
         # Two counts of slack in the position-step test: quantisation at both ends.
         self._slack = 2 * 2 * math.pi / cfg.counts_per_rev
         self.velocity_check = VelocityCheck(period, cfg.counts_per_rev)
+        self._unbooked: tuple | None = None  # the last update's row, until book()
 
     def reconfigure(self, cfg: AxisConfig) -> None:
         """New gains at a cycle boundary; the adaptation state is kept."""
@@ -122,10 +123,20 @@ class Axis:
                                               f"estimates {est}")
         self.law_state = out.state
         self.last_current = out.current
-        self.recorder.add(row(t, ref, sample.q, sample.qdot, out, est))
-        self.period_figures.add(sample.q - ref.q, out.current)  # the summary's error, q - qd
-        self.rho = out.rho if math.isfinite(out.rho) else 0.0
+        self._unbooked = (t, ref, sample.q, sample.qdot, out, est)
         return out.current, True
+
+    def book(self) -> None:
+        """The last update's record row and period figures, once the cycle's commands are
+        out: a Recorder.add right after a sleep costs 29 us (bench/cold_ops.py), kept off the
+        path from the feedback to the command."""
+        pending, self._unbooked = self._unbooked, None
+        if pending is None:
+            return
+        t, ref, q, qdot, out, est = pending
+        self.recorder.add(row(t, ref, q, qdot, out, est))
+        self.period_figures.add(q - ref.q, out.current)  # the summary's error, q - qd
+        self.rho = out.rho if math.isfinite(out.rho) else 0.0
 
     def _unusable(self, k: int, kind: str, what: str) -> tuple[float, bool]:
         """A cycle without a usable sample (none, or an implausible one): hold the last

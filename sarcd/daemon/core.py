@@ -255,9 +255,13 @@ class Daemon:
             if self._trip_on_reported_fault(self.link.collect(now)):
                 return
             requested, samples = None, {}
-        self._update(k, samples, requested)
-        if self.cfg.loop.pipelined and self.state != FAULT:
-            self._pending = self._request(k + 1)
+        try:
+            self._update(k, samples, requested)
+            if self.cfg.loop.pipelined and self.state != FAULT:
+                self._pending = self._request(k + 1)
+        finally:  # the bookkeeping once the frames of the cycle are out, whatever happened
+            for axis in self.axes:
+                axis.book()
 
     def _trip_on_reported_fault(self, samples: dict[int, Sample]) -> bool:
         """Trip on the first fault a drive reports in samples no axis will use; True if so."""

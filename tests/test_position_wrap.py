@@ -10,6 +10,7 @@ import math
 from dataclasses import replace
 from itertools import pairwise
 
+import can
 import pytest
 
 from drive_emulator.cia402 import Cia402Config
@@ -92,3 +93,22 @@ def test_the_cia402_axis_reads_across_the_roll_over(make_rig, unit, offset, scal
     # The sample is the drive's zero plus the motor's travel, to the encoder's count.
     q = hist[-1][1].q - offset * scale
     assert abs(q - plant.motor.q) < 1.5 * RES, (q, plant.motor.q)
+
+
+def test_sarcdump_extends_every_feedback_as_the_link_does_not_only_the_answered_ones() -> None:
+    """The drive's first feedback (the daemon's first reading, before its first command)
+    sits just below the roll-over; the first one a command answers, just past it. Rebuilt
+    from the answered ones only, the record would start a whole span (2^32 counts) off the
+    daemon's."""
+    proto = Protocol()
+    frames = []
+    for c, pos in ((1, 2**31 - 3), (2, -2**31 + 2), (3, -2**31 + 5)):
+        for name, values in (("DriveFeedback", {"Position": pos, "Velocity": 0.0, "Counter": c,
+                                                "Enabled": 1, "Fault": 0, "EncoderError": 0}),
+                             ("CurrentCommand", {"Current": 0.1, "Counter": c,
+                                                 "Enable": int(c > 1)})):
+            fid, data = proto.encode(name, values)
+            frames.append(decode(proto, can.Message(arbitration_id=fid, data=data,
+                                                    is_extended_id=False)))
+    cols = logrecord.from_frames(frames, 1, 16384, 1e-3, trajectory.PAPER)
+    assert [round(q / RES - 0.5) for q in cols["q"]] == [2**31 + 2, 2**31 + 5]

@@ -30,13 +30,15 @@ def from_frames(frames: Iterable[Decoded], node: int, counts_per_rev: int, perio
     k: int | None = None
     last_counter = 0
     rows: list[dict[str, float]] = []
-    unwrap = CountUnwrap()  # as the link extends Position across its roll-over
+    unwrap = CountUnwrap()  # Position across its roll-over, as the link extends it
     for d in frames:
         if d.error is not None or d.node != node:
             continue
         v = d.values
         if d.name == "DriveFeedback":
-            feedback[int(v["Counter"])] = v
+            # Extended in the order the frames came, as the link does, not only the ones a
+            # command answered: a roll-over between two of those still reads right.
+            feedback[int(v["Counter"])] = {**v, "Position": unwrap(int(v["Position"]))}
         elif d.name == "ControllerStatus":
             est = {k: v[k] for k in carried}
         elif d.name == "CurrentCommand" and v["Enable"]:
@@ -48,7 +50,7 @@ def from_frames(frames: Iterable[Decoded], node: int, counts_per_rev: int, perio
             last_counter = c
             t = k * period
             ref = ref_of(t)
-            q = position_from_counts(unwrap(int(fb["Position"])), counts_per_rev)
+            q = position_from_counts(fb["Position"], counts_per_rev)
             rows.append({"t": t, "qd": ref.q, "qd_dot": ref.v, "q": q, "qdot": fb["Velocity"],
                          "i": v["Current"], "e": q - ref.q, **est})
     return {c: np.array([r.get(c, math.nan) for r in rows], dtype=float) for c in COLUMNS}

@@ -55,6 +55,10 @@ class ODriveConfig:
                           doc="axis.config.can.iq_msg_rate_ms; 0 = off (RTR only)")
     torques_ms: float = option(0.0, unit="ms", ge=0.0, le=60_000.0,
                                doc="axis.config.can.torques_msg_rate_ms; 0 = off (RTR only)")
+    position_offset: float = option(0.0, unit="rev", ge=-1e9, le=1e9,
+                                    doc="pos_estimate at the motor's q = 0 (an absolute encoder, "
+                                        "or a position set by Set_Absolute_Position); sent as "
+                                        "float32, whose step grows with the distance from zero")
 
     def __post_init__(self) -> None:
         for name in ("heartbeat_ms", "encoder_ms", "iq_ms", "torques_ms"):
@@ -115,7 +119,8 @@ class ODriveAxis:
     def position(self) -> float:
         """The encoder position, rev (the count's centre, as the simulator reads it)."""
         cpr = self.cfg.plant.encoder.counts_per_rev
-        return position_from_counts(self.plant.feedback().counts, cpr) / TURN
+        return position_from_counts(self.plant.feedback().counts, cpr) / TURN + \
+            self.cfg.position_offset
 
     def output_current(self) -> float:
         """The current the axis drives into the motor now (A), as the other profiles name it."""

@@ -29,7 +29,7 @@ from drive_emulator.odrive_state import (
 from sarcd.frames.odrive import DBC_PATH, odrive_protocol
 from sarcd.inspect.candump import format_line
 from sarcd.link.base import LinkError, Sample
-from sarcd.link.odrive import ODriveLink, ODriveLinkConfig
+from sarcd.link.odrive import ODriveLink, ODriveLinkConfig, coarser_than_a_count, float32_step
 from tests.harness import PATIENCE_S, new_channel, wait_until
 from tests.odrive_harness import odrive_config, odrives
 
@@ -749,3 +749,41 @@ def test_a_collect_long_after_its_start_cycle_takes_the_newest_estimate():
         finally:
             other.shutdown()
     assert got[0].q == pytest.approx(0.5 * 2 * math.pi)
+
+
+def test_float32_steps_and_where_they_pass_a_count() -> None:
+    assert [float32_step(x) for x in (1.0, 1000.0, -1024.0, 3000.0)] == \
+        [2.0**-23, 2.0**-14, 2.0**-13, 2.0**-12]
+    assert coarser_than_a_count(16384) == 1024.0  # 512..1024: the step is one count, exactly
+    assert float32_step(1023.9) * 16384 == 1.0 and float32_step(1024.0) * 16384 == 2.0
+    assert coarser_than_a_count(2000) == 8192.0  # not a power of two: 0.98 counts below
+    assert float32_step(8191.0) * 2000 < 1.0 < float32_step(8192.0) * 2000
+
+
+@pytest.mark.parametrize(("offset", "warnings"), [(0.0, []), (999.0, []),
+                                                   (3000.0, ["4 counts of 16384"])])
+def test_an_odrive_far_from_zero_is_warned_of_its_coarse_position(offset, warnings, caplog):
+    """At 3000 turns a float32 steps by 2^-12 turns, 4 counts: the position sarcd reads is
+    quantised that coarsely, once warned of, however many samples follow."""
+    ch = new_channel()
+    with odrives(ch, (0,), drive_config("streamed", position_offset=offset)):
+        bus = can.Bus(interface="virtual", channel=ch)
+        link = ODriveLink(bus, (0,), link_config("streamed", heartbeat_timeout=HB_TIMEOUT_S),
+                          counts_per_rev={0: 16384})
+        try:
+            link.arm(timeout=3.0)
+            with caplog.at_level("WARNING", logger="sarcd.link.odrive"):
+                run = pd_loop(link, None, {0: offset * 2 * math.pi}, command=False,
+                              until=lambda r: sum(0 in s for s in r.samples) >= 50)
+        finally:
+            link.disarm()
+            bus.shutdown()
+    got = [r.getMessage() for r in caplog.records if "float32" in r.getMessage()]
+    assert len(got) == len(warnings)
+    for text, want in zip(got, warnings, strict=True):
+        assert want in text and f"node 0: at {offset:.0f} turns" in text
+    # The motor stands (no torque commanded): its position, to the float32 step and the
+    # encoder's count (the emulator reports the count's centre).
+    tolerance = (float32_step(offset) + 1 / 16384) * 2 * math.pi
+    q = [s[0].q for s in run.samples if 0 in s]
+    assert q and all(abs(x - offset * 2 * math.pi) <= tolerance for x in q)

@@ -31,7 +31,7 @@ import math
 import statistics
 import time
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import can
@@ -104,12 +104,24 @@ class _Node:
     used: float | None = None  # arrival time of the estimate last handed to the law
     # arrivals of the last estimates, for the stream's interval at bring-up
     arrivals: deque[float] = field(default_factory=lambda: deque(maxlen=STREAM_INTERVALS + 1))
+    coarse_at: float = math.inf  # |turns| from which the float32 position is coarser than now
+
+
+def float32_step(turns: float) -> float:
+    """The step between neighbouring float32 values at ``turns`` (an ODrive's pos_estimate)."""
+    return math.ldexp(1.0, math.frexp(abs(turns))[1] - 24)
+
+
+def coarser_than_a_count(counts_per_rev: int) -> float:
+    """The |turns| from which a float32 position steps by more than one encoder count."""
+    return math.ldexp(1.0, math.frexp(2.0**23 / counts_per_rev)[1])
 
 
 class ODriveLink(Link):
     def __init__(self, bus: can.BusABC, nodes: Sequence[int], cfg: ODriveLinkConfig,
                  clock: Callable[[], float] = time.monotonic,
-                 wall: Callable[[], float] = time.time, stamps: bool | None = None) -> None:
+                 wall: Callable[[], float] = time.time, stamps: bool | None = None,
+                 counts_per_rev: Mapping[int, int] | None = None) -> None:
         super().__init__(nodes)
         if len(set(self.nodes)) != len(self.nodes) or not self.nodes:
             raise ValueError(f"ODrive nodes must be distinct and at least one: {self.nodes}")
@@ -122,6 +134,9 @@ class ODriveLink(Link):
         self.ids = {n: {name: self.proto.frame_id(name, n) for name in self.proto.messages}
                     for n in self.nodes}
         self.state = {n: _Node() for n in self.nodes}
+        self.counts_per_rev = dict(counts_per_rev or {})
+        for n, cpr in self.counts_per_rev.items():
+            self.state[n].coarse_at = coarser_than_a_count(cpr)
         self.armed = False
         self.t_cycle = 0.0
         self.heartbeats = 0
@@ -301,7 +316,19 @@ class ODriveLink(Link):
         fault = None
         if self.armed and s.hb_t is not None and not enabled:
             fault = ("DriveFault", self._why(n))
+        if abs(pos) >= s.coarse_at:
+            self._coarse(n, pos)
         return Sample(q=pos * TURN, qdot=vel * TURN, t_rx=t_rx, enabled=enabled, fault=fault)
+
+    def _coarse(self, n: int, pos: float) -> None:
+        """Warn, once per doubling of the step, that the drive's float32 position no longer
+        resolves its encoder: the law then acts on a position quantised that coarsely."""
+        step, cpr = float32_step(pos), self.counts_per_rev[n]
+        self.state[n].coarse_at = math.ldexp(1.0, math.frexp(abs(pos))[1])
+        log.warning("node %d: at %.0f turns the ODrive's float32 position steps by %.3g turns, "
+                    "%.3g counts of %d a turn (%.2g rad): set its position nearer zero "
+                    "(Set_Absolute_Position) to have the encoder's resolution back",
+                    n, pos, step, step * cpr, cpr, step * TURN)
 
     def _check_heartbeats(self, now: float) -> None:
         if not self.armed:

@@ -44,7 +44,8 @@ def make_link(spec: LinkSpec, bus: can.BusABC | None, counts_per_rev: Mapping[in
     if spec.kind == "cia402":
         return Cia402Link(bus, nodes, period, spec.params, clock=clock)  # type: ignore[arg-type]
     if spec.kind == "odrive":
-        return ODriveLink(bus, nodes, spec.params, clock=clock)  # type: ignore[arg-type]
+        return ODriveLink(bus, nodes, spec.params, clock=clock,  # type: ignore[arg-type]
+                          counts_per_rev=counts_per_rev)
     return NativeLink(bus, dict(counts_per_rev), clock=clock, send_timeout=period,
                       status_rate_hz=status_rate_hz, warn=warn)  # type: ignore[arg-type]
 

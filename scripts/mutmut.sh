@@ -2,7 +2,8 @@
 # Mutation testing of the safety-critical code with mutmut 3 ([tool.mutmut] in pyproject.toml):
 # the daemon's cycle, safety state machine, reload and configuration checks; the scheduler's
 # deadlines; the SARC and PD steps; the drive node's commands, watchdog and latches;
-# udp_multicast's kernel filter program; the cia402 SI units; the emulated ODrive's axis logic.
+# udp_multicast's kernel filter program; the cia402 SI units; the emulated ODrive's axis logic;
+# the position's INT32 roll-over and its extension; the axis's bookkeeping after the commands.
 # Judged by the deterministic tests only (simulated-time rig, law, scheduler, drive node, axis
 # logic, unit decoding; the filter over loopback in-process). Prints the
 # score and every surviving mutant with its diff ("not checked": not run yet). Not in CI: on this
@@ -48,6 +49,8 @@ SELECTION=(
   'drive_emulator.plant_clock.xǁPlantClockǁ*'
   'sarcd.host.udp_filter.*' 'sarcd.daemon.velocity_check.*' 'sarcd.link.cia402_units.*'
   'drive_emulator.odrive_state.*'
+  'sarcd.plant.encoder.x_wrap_int32__*' 'sarcd.plant.encoder.xǁCountUnwrapǁ*'
+  'sarcd.daemon.axis.xǁAxisǁbook__*'
 )
 report_only=0
 if [ "${1:-}" = --report ]; then report_only=1; shift; fi

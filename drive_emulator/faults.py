@@ -39,7 +39,9 @@ class FaultConfig:
                                        "(stale counter) sent again before the real one")
     spike_fraction: float = option(0.0, ge=0.0, le=1.0,
                                    doc="share of frames whose position jumps by spike_counts")
-    spike_counts: int = option(100_000, unit="counts", doc="size of an encoder spike")
+    spike_counts: int = option(100_000, unit="counts", ge=-2**31, le=2**31,
+                               doc="size of an encoder spike (2^31: the register's top bit "
+                                   "flipped; Position rolls over, so a larger one would wrap)")
     velocity_extreme_fraction: float = option(
         0.0, ge=0.0, le=1.0, doc="share of frames whose velocity is the DBC's extreme "
                                  "(+/-524.287 rad/s, what a broken estimator saturates to)")

@@ -3,7 +3,8 @@ limit's two, two of udp_multicast's kernel filter, two of the feedback checks' o
 count, five of the faults that are not a drive's report, seven of the velocity check, four of
 the cia402 SI units, two of the ODrive estimate stream, four of the restart interlock,
 three of the emulated ODrive's position control, five after the session's review,
-three of the INT32 position's roll-over and one of the emulator's profile sections):
+four of the INT32 position's roll-over, one of the emulator's profile sections and one
+of the record after the commands):
 each applied alone must make its tests fail.
 
     .venv/bin/python scripts/mutations.py [--only N,N] [--list]
@@ -336,8 +337,8 @@ MUTATIONS = [
              "        pos = node.unwrap(pos)\n", "",
              ("tests/test_position_wrap.py::test_the_cia402_axis_reads_across_the_roll_over",)),
     Mutation("the extension takes the nearest count, not the raw step", "sarcd/plant/encoder.py",
-             "            self._total += wrap_int32(raw - last)\n",
-             "            self._total += raw - last\n",
+             "        step = wrap_int32(raw - last)\n",
+             "        step = raw - last\n",
              ("tests/test_encoder.py::test_the_count_is_extended_across_the_roll_over_both_ways",
               "tests/test_position_wrap.py::test_the_native_axis_tracks_across_the_roll_over_as_"
               "without_it")),
@@ -345,6 +346,17 @@ MUTATIONS = [
              "drive_emulator/config.py",
              "        if self.profile.kind != \"native\":\n", "        if False:\n",
              ("tests/test_link_config.py::test_emulator_refuses_what_the_profile_would_ignore",)),
+    Mutation("a half-span glitch is refused as motion and kept from the reference",
+             "sarcd/plant/encoder.py",
+             "        if abs(step) > self.GARBAGE:\n            return self._total + step\n", "",
+             ("tests/test_encoder.py::test_a_half_span_glitch_is_no_motion_and_no_new_reference",
+              "tests/test_position_wrap.py::test_a_top_bit_glitch_is_one_refused_sample_not_a_"
+              "trip")),
+    Mutation("a cycle that tripped records no row for the command it did not send",
+             "sarcd/daemon/core.py", "            axis.book(sent=self.state != FAULT)\n",
+             "            axis.book()\n",
+             ("tests/test_daemon_simtime.py::test_a_cycle_that_trips_records_no_row_for_a_command_"
+              "it_never_sent",)),
 ]
 
 

@@ -182,9 +182,12 @@ def test_a_position_at_the_limit_from_the_reference_is_followed_and_past_it_trip
     assert q_past - 0.25 == sign * math.nextafter(0.5, math.inf)
     a, _ = axis(max_following_error=0.5, trajectory=HELD)
     assert a.update(K_HELD, K_HELD * PERIOD, at(q_at))[1] is True
+    a.book()
     state, current, rows = a.law_state, a.last_current, len(a.recorder)
+    assert rows == 1
     with pytest.raises(AxisFaultError) as info:
         a.update(K_HELD + 1, (K_HELD + 1) * PERIOD, at(q_past))
+    a.book()  # what the daemon would book: nothing was left to
     e = q_past - 0.25
     detail = f"position {q_past:.4f} rad is {e:+.4f} rad from the reference 0.2500 rad, " \
              "beyond max_following_error 0.5 rad"
@@ -195,6 +198,7 @@ def test_a_position_at_the_limit_from_the_reference_is_followed_and_past_it_trip
     b, _ = axis(max_following_error=0.5, trajectory=HELD)
     with pytest.raises(AxisFaultError) as info:
         b.update(K_HELD, K_HELD * PERIOD, at(q_past))
+    b.book()
     assert info.value.detail == detail + " on its first sample (sarcd does no homing: start " \
                                          "the axis within it of the reference)"
     assert b.last_current == 0.0 and len(b.recorder) == 0 and b.law_state == b.ctrl.initial()
@@ -517,3 +521,7 @@ def test_the_record_row_waits_for_book_and_is_written_once() -> None:
     a.update(1, PERIOD, None)  # a miss: held, nothing to book
     a.book()
     assert len(a.recorder) == 1
+    a.update(2, 2 * PERIOD, at(0.01))
+    a.book(sent=False)  # the cycle tripped: its command never went out
+    a.book()
+    assert len(a.recorder) == 1 and a.period_figures._n == 0

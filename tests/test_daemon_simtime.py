@@ -28,3 +28,25 @@ def test_daemon_tracks_like_the_simulator(paper_run: dict, sarc_sampled: dict) -
     for k in ("J_hat", "Bk_hat", "tau_st_hat"):
         assert s["final_estimates"][k] == pytest.approx(sarc_sampled["final_estimates"][k],
                                                         rel=0.03)
+
+
+def test_a_cycle_that_trips_records_no_row_for_a_command_it_never_sent() -> None:
+    """Axis 2's drive faults mid-run (injected at 1 s). In that cycle axis 1's law had
+    stepped, but the disarm's zero went out instead of its command: its row is dropped, so
+    both axes' records end at the same, last sent, cycle. Before it both axes were fresh."""
+    from dataclasses import replace
+
+    from drive_emulator.config import EmulatorConfig
+    from drive_emulator.faults import FaultConfig
+    from sarcd.config import BusConfig
+    from tests.test_axes import two_axis_config
+
+    emu = [EmulatorConfig(bus=replace(BusConfig(), node_id=1)),
+           EmulatorConfig(bus=replace(BusConfig(), node_id=2),
+                          faults=FaultConfig(fault_at_s=1.0))]
+    r = simrig.run(two_axis_config(1000.0), duration=2.0, emulator=emu)
+    assert r.rc == 1 and r.summary["fault_node"] == 2
+    one, two = (a.recorder.columns()["t"] for a in r.daemon.axes)
+    assert len(one) == len(two) > 10 and one[-1] == two[-1]
+    sent = [f for f in r.frames if f.name == "CurrentCommand" and f.values["Enable"]]
+    assert len(sent) == 2 * len(one)  # a row for each command sent with a fresh law step

@@ -61,7 +61,7 @@ def test_the_count_is_extended_across_the_roll_over_both_ways() -> None:
     top, bottom = 2**31 - 1, -2**31
     for true in ([top - 2, top, top + 1, top + 5000, top + 1, top - 3, top + 3 + 2**30],
                  [bottom + 1, bottom, bottom - 1, bottom - 2**30, bottom - 2**31 + 1],
-                 [5, 5 - 2**31 + 1, 5]):  # the largest step either way
+                 [5, 5 - 2**30, 5, 5 + 2**30]):  # the largest steps taken as motion
         u = CountUnwrap()
         # Each reading is the register's; what comes out is the count the axis really made.
         assert [u(wrap_int32(n)) for n in true] == true
@@ -77,5 +77,22 @@ def test_the_first_reading_is_taken_as_it_is() -> None:
 def test_a_garbage_reading_does_not_move_the_next_true_one() -> None:
     u = CountUnwrap()
     assert u(2**31 - 10) == 2**31 - 10
-    assert u(-12345) == 2**32 - 12345  # the spike, taken as the nearest it could be
-    assert u(wrap_int32(2**31 + 10)) == 2**31 + 10
+    assert u(2**31 - 10 - 12345) == 2**31 - 10 - 12345  # a spike, taken as it reads
+    assert u(wrap_int32(2**31 + 10)) == 2**31 + 10  # the true one after it, across the wrap
+
+
+def test_a_half_span_glitch_is_no_motion_and_no_new_reference() -> None:
+    """Bit 31 flipped in one reading: 2^31 counts off. Taken as the new reference, it would put
+    every later reading a whole span (2^32 counts) off, and the axis would trip on them."""
+    for base, later in ((0, 1), (1000, 1005), (-7, -9)):
+        u = CountUnwrap()
+        assert u(base) == base
+        glitch = u(wrap_int32(base + 2**31))  # the same as flipping bit 31
+        assert abs(glitch - base) >= 2**31 - 1  # returned as read: the axis refuses it
+        assert u(later) == later and u(later + 3) == later + 3
+    u = CountUnwrap()
+    assert u(0) == 0
+    assert u(2**30 + 1) == 2**30 + 1  # over a quarter span: no motion, no reference
+    assert u(5) == 5
+    assert u(2**30) == 2**30  # a quarter span is still a step
+    assert u(2**30 + 7) == 2**30 + 7

@@ -15,6 +15,7 @@ import pytest
 
 from drive_emulator.cia402 import Cia402Config
 from drive_emulator.config import DriveParams, EmulatorConfig
+from drive_emulator.faults import FaultConfig
 from sarcd.control import trajectory
 from sarcd.frames.native import Protocol
 from sarcd.inspect import logrecord
@@ -112,3 +113,15 @@ def test_sarcdump_extends_every_feedback_as_the_link_does_not_only_the_answered_
                                                     is_extended_id=False)))
     cols = logrecord.from_frames(frames, 1, 16384, 1e-3, trajectory.PAPER)
     assert [round(q / RES - 0.5) for q in cols["q"]] == [2**31 + 2, 2**31 + 5]
+
+
+def test_a_top_bit_glitch_is_one_refused_sample_not_a_trip() -> None:
+    """Position 2^31 counts off (the register's top bit flipped) in a few feedbacks: each is
+    refused as implausible and held, and the run goes on, as with any spike. Had the
+    extension taken the glitch as its reference, every later sample would read a span off
+    and the axis would trip BadFeedback."""
+    r = simrig.run(daemon_config(1000.0), duration=SECONDS,
+                   faults=FaultConfig(spike_fraction=0.002, spike_counts=2**31))
+    spikes = r.drive.inject.injected["spike"]
+    assert r.rc == 0 and r.summary["faults"] == {} and spikes >= 2
+    assert r.summary["bad_frames"] == {"implausible": spikes}

@@ -126,12 +126,13 @@ class Axis:
         self._unbooked = (t, ref, sample.q, sample.qdot, out, est)
         return out.current, True
 
-    def book(self) -> None:
+    def book(self, sent: bool = True) -> None:
         """The last update's record row and period figures, once the cycle's commands are
-        out: a Recorder.add right after a sleep costs 29 us (bench/cold_ops.py), kept off the
-        path from the feedback to the command."""
+        out (a Recorder.add right after a sleep costs 29 us, bench/cold_ops.py: kept off the
+        path from the feedback to the command); with ``sent`` false (the cycle tripped and
+        its commands were not sent), dropped."""
         pending, self._unbooked = self._unbooked, None
-        if pending is None:
+        if pending is None or not sent:
             return
         t, ref, q, qdot, out, est = pending
         self.recorder.add(row(t, ref, q, qdot, out, est))

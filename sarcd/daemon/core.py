@@ -255,13 +255,14 @@ class Daemon:
             if self._trip_on_reported_fault(self.link.collect(now)):
                 return
             requested, samples = None, {}
-        try:
-            self._update(k, samples, requested)
-            if self.cfg.loop.pipelined and self.state != FAULT:
-                self._pending = self._request(k + 1)
-        finally:  # the bookkeeping once the frames of the cycle are out, whatever happened
-            for axis in self.axes:
-                axis.book()
+        self._update(k, samples, requested)
+        if self.cfg.loop.pipelined and self.state != FAULT:
+            self._pending = self._request(k + 1)
+        # The bookkeeping once the cycle's frames are out. A cycle that tripped sent no
+        # command from its law steps (the disarm's zero went instead): no row claims one.
+        # One that raised never gets here: the run ends on it.
+        for axis in self.axes:
+            axis.book(sent=self.state != FAULT)
 
     def _trip_on_reported_fault(self, samples: dict[int, Sample]) -> bool:
         """Trip on the first fault a drive reports in samples no axis will use; True if so."""

@@ -36,8 +36,10 @@ def from_frames(frames: Iterable[Decoded], node: int, counts_per_rev: int, perio
             continue
         v = d.values
         if d.name == "DriveFeedback":
-            # Extended in the order the frames came, as the link does, not only the ones a
-            # command answered: a roll-over between two of those still reads right.
+            # Extended over every feedback in the order the frames came (stale ones too:
+            # each is a real reading), not only the ones a command answered, which may lie
+            # either side of a roll-over. A capture that starts mid-run starts its extension
+            # where the capture does, so it can come out a whole span off the daemon's.
             feedback[int(v["Counter"])] = {**v, "Position": unwrap(int(v["Position"]))}
         elif d.name == "ControllerStatus":
             est = {k: v[k] for k in carried}

@@ -40,23 +40,29 @@ class CountUnwrap:
     extends a hardware counter: each reading is taken as the one nearest the last (a step of
     under 2^31 counts between two readings). The first reading is taken as it is.
 
-    A garbage reading (a spike the axis then refuses as implausible) moves the count it
-    extends from, not the result: the next true reading comes out where it is, unless the
-    garbage was about 2^31 counts off, which can shift it by one whole span; the step test
-    of the axis refuses that jump too."""
+    A step of more than a quarter span (2^30 counts: 64 revolutions at 2^24 counts/rev between
+    two samples) is no motion but a garbage reading, such as bit 31 flipped: it is returned
+    as read (the axis refuses it as implausible) and the next reading is extended from the
+    last one before it. Taken as the new reference, a half-span glitch would shift every later
+    reading by a whole span, and the axis would trip on readings that are right."""
 
     __slots__ = ("_last", "_total")
+    GARBAGE = 2**30
 
     def __init__(self) -> None:
         self._last: int | None = None
         self._total = 0
 
     def __call__(self, raw: int) -> int:
-        last, self._last = self._last, raw
+        last = self._last
         if last is None:
-            self._total = raw
-        else:
-            self._total += wrap_int32(raw - last)
+            self._last, self._total = raw, raw
+            return raw
+        step = wrap_int32(raw - last)
+        if abs(step) > self.GARBAGE:
+            return self._total + step
+        self._last = raw
+        self._total += step
         return self._total
 
 

@@ -96,3 +96,7 @@ def test_a_half_span_glitch_is_no_motion_and_no_new_reference() -> None:
     assert u(5) == 5
     assert u(2**30) == 2**30  # a quarter span is still a step
     assert u(2**30 + 7) == 2**30 + 7
+    v = CountUnwrap()
+    assert v(0) == 0 and v(2**30) == 2**30  # exactly a quarter span: the new reference,
+    # which the next reading, past the register's end, is told by
+    assert v(wrap_int32(2**31 + 10)) == 2**31 + 10

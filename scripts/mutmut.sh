@@ -3,7 +3,8 @@
 # the daemon's cycle, safety state machine, reload and configuration checks; the scheduler's
 # deadlines; the SARC and PD steps; the drive node's commands, watchdog and latches;
 # udp_multicast's kernel filter program; the cia402 SI units; the emulated ODrive's axis logic;
-# the position's INT32 roll-over and its extension; the axis's bookkeeping after the commands.
+# the position's INT32 roll-over and its extension; the axis's bookkeeping after the commands;
+# the restart interlock's record and lock.
 # Judged by the deterministic tests only (simulated-time rig, law, scheduler, drive node, axis
 # logic, unit decoding; the filter over loopback in-process). Prints the
 # score and every surviving mutant with its diff ("not checked": not run yet). Not in CI: on this
@@ -50,7 +51,7 @@ SELECTION=(
   'sarcd.host.udp_filter.*' 'sarcd.daemon.velocity_check.*' 'sarcd.link.cia402_units.*'
   'drive_emulator.odrive_state.*'
   'sarcd.plant.encoder.x_wrap_int32__*' 'sarcd.plant.encoder.xǁCountUnwrapǁ*'
-  'sarcd.daemon.axis.xǁAxisǁbook__*'
+  'sarcd.daemon.axis.xǁAxisǁbook__*' 'sarcd.daemon.interlock.*'
 )
 report_only=0
 if [ "${1:-}" = --report ]; then report_only=1; shift; fi

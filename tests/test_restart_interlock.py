@@ -242,6 +242,9 @@ def test_a_record_that_is_not_an_object_or_not_json_is_unreadable(tmp_path) -> N
     latch.path.write_text("x" * 300)
     assert latch.read() == {"unreadable": "x" * 200}
     assert describe(latch.read()) == f"unreadable interlock file ({'x' * 200!r})"
+    long_list = "[" + "1, " * 100 + "1]"  # JSON, but not an object, and long
+    latch.path.write_text(long_list)
+    assert latch.read() == {"unreadable": long_list[:200]}
 
 
 def test_a_trip_whose_record_cannot_be_written_says_so(tmp_path, capsys, monkeypatch):
@@ -259,3 +262,44 @@ def test_a_trip_whose_record_cannot_be_written_says_so(tmp_path, capsys, monkeyp
     assert json.loads(latch.read_text())["state"] == "running"  # still engaged
     assert f"restart interlock: cannot update {latch}: [Errno 28] No space left on device" in \
         capsys.readouterr().err
+
+
+def test_a_lock_held_before_any_record_names_what_it_can(tmp_path) -> None:
+    # A run between taking the lock and writing "running" (its bus still opening).
+    holder = RestartInterlock(tmp_path / "interlock.json")
+    holder.acquire()
+    try:
+        with pytest.raises(InterlockEngagedError) as refused:
+            RestartInterlock(holder.path).acquire()
+        assert str(refused.value) == f"{holder.path}: a run holds it (pid ?, starting); " \
+                                     "stop it first"
+    finally:
+        holder.unlock()
+    holder.unlock()  # a second unlock is harmless (the CLI's finally after an early unlock)
+    again = RestartInterlock(holder.path)
+    again.acquire()  # released: the next run takes it
+    again.unlock()
+    mode = os.stat(holder.lock_path).st_mode & 0o777
+    umask = os.umask(0)
+    os.umask(umask)
+    assert mode == 0o644 & ~umask  # readable by an operator's tools, executable by none
+
+
+def test_a_lock_that_fails_otherwise_raises_its_own_error_and_leaks_no_fd(tmp_path,
+                                                                         monkeypatch) -> None:
+    closed: list[int] = []
+    real_close = os.close
+
+    def flock(fd, op):
+        raise OSError(5, "Input/output error")
+
+    def close(fd):
+        closed.append(fd)
+        real_close(fd)
+
+    monkeypatch.setattr(interlock_module.fcntl, "flock", flock)
+    monkeypatch.setattr(interlock_module.os, "close", close)
+    with pytest.raises(OSError, match="Input/output error") as failed:
+        RestartInterlock(tmp_path / "interlock.json").acquire()
+    assert not isinstance(failed.value, InterlockEngagedError)
+    assert len(closed) == 1 and isinstance(closed[0], int)

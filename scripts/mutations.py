@@ -357,6 +357,32 @@ MUTATIONS = [
              "            axis.book()\n",
              ("tests/test_daemon_simtime.py::test_a_cycle_that_trips_records_no_row_for_a_command_"
               "it_never_sent",)),
+    Mutation("an armed ODrive is enabled only in closed loop and with no axis error",
+             "sarcd/link/odrive.py",
+             "enabled = s.state == CLOSED_LOOP_CONTROL and s.error == 0",
+             "enabled = s.state == CLOSED_LOOP_CONTROL or s.error == 0",
+             ("tests/test_odrive_link.py::test_an_armed_drive_out_of_closed_loop_or_with_an_"
+              "error_is_a_fault",)),
+    Mutation("the ODrive link's collect never waits without a bound on a silent drive",
+             "sarcd/link/odrive.py", "            self._receive(max(0.0, left))\n",
+             "            self._receive(None)\n",
+             ("tests/test_odrive_link.py::test_a_silent_drive_gives_no_sample_and_the_collect_"
+              "ends_at_its_deadline",)),
+    Mutation("the ODrive's velocity is converted from turns/s",
+             "sarcd/link/odrive.py", "qdot=vel * TURN", "qdot=vel / TURN",
+             ("tests/test_odrive_link.py::test_the_estimates_are_turns_and_turns_per_second_in_"
+              "rad",)),
+    Mutation("a failed ODrive disarm moves the send-error count (the daemon's cue to resend)",
+             "sarcd/link/odrive.py",
+             "                    self.send_errors += 1\n                    log.exception(",
+             "                    self.send_errors = 1\n                    log.exception(",
+             ("tests/test_odrive_link.py::test_a_disarm_that_fails_counts_each_frame_after_"
+              "earlier_errors_and_goes_on",)),
+    Mutation("an ODrive estimate with a non-finite position or velocity is no sample",
+             "sarcd/link/odrive.py", "math.isfinite(pos) and math.isfinite(vel)",
+             "math.isfinite(pos) or math.isfinite(vel)",
+             ("tests/test_odrive_link.py::test_frames_that_are_no_reading_are_counted_and_give_"
+              "no_sample",)),
 ]
 
 

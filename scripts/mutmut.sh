@@ -4,11 +4,12 @@
 # deadlines; the SARC and PD steps; the drive node's commands, watchdog and latches;
 # udp_multicast's kernel filter program; the cia402 SI units; the emulated ODrive's axis logic;
 # the position's INT32 roll-over and its extension; the axis's bookkeeping after the commands;
-# the restart interlock's record and lock.
+# the restart interlock's record and lock; the ODrive link's cycle.
 # Judged by the deterministic tests only (simulated-time rig, law, scheduler, drive node, axis
 # logic, unit decoding; the filter over loopback in-process). Prints the
 # score and every surviving mutant with its diff ("not checked": not run yet). Not in CI: on this
-# shared machine it runs 6-50 mutants a minute, 1755 in all.
+# shared machine it runs 6-50 mutants a minute, about 2270 in all (the ODrive link's 329 took
+# 33 min).
 #
 #   bash scripts/mutmut.sh            # the selection below
 #   bash scripts/mutmut.sh 'sarcd.daemon.loop.*'   # or any mutmut name globs
@@ -52,6 +53,14 @@ SELECTION=(
   'drive_emulator.odrive_state.*'
   'sarcd.plant.encoder.x_wrap_int32__*' 'sarcd.plant.encoder.xǁCountUnwrapǁ*'
   'sarcd.daemon.axis.xǁAxisǁbook__*' 'sarcd.daemon.interlock.*'
+  # the ODrive link's cycle (its bring-up and stream check not yet: 470 mutants more)
+  'sarcd.link.odrive.xǁODriveLinkǁcollect__*' 'sarcd.link.odrive.xǁODriveLinkǁ_fresh__*'
+  'sarcd.link.odrive.xǁODriveLinkǁ_check_heartbeats__*' 'sarcd.link.odrive.xǁODriveLinkǁ_coarse__*'
+  'sarcd.link.odrive.xǁODriveLinkǁ_handle__*' 'sarcd.link.odrive.xǁODriveLinkǁcommand__*'
+  'sarcd.link.odrive.xǁODriveLinkǁdisarm__*' 'sarcd.link.odrive.xǁODriveLinkǁstart_cycle__*'
+  'sarcd.link.odrive.xǁODriveLinkǁ_receive__*' 'sarcd.link.odrive.xǁODriveLinkǁ_arrival__*'
+  'sarcd.link.odrive.xǁODriveLinkǁ_recv__*' 'sarcd.link.odrive.xǁODriveLinkǁ_request__*'
+  'sarcd.link.odrive.xǁODriveLinkǁ_send__*' 'sarcd.link.odrive.xǁODriveLinkǁ_put__*'
 )
 report_only=0
 if [ "${1:-}" = --report ]; then report_only=1; shift; fi

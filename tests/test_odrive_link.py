@@ -561,7 +561,9 @@ class Timeline(can.BusABC):
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         # BusABC.recv would poll on until its wall-clock timeout: the whole receive is ours.
-        limit = self.t + (timeout or 0.0)
+        # No timeout is a receive that waits for good on a silent drive: a cycle that hangs.
+        assert timeout is not None, "a receive with no timeout"
+        limit = self.t + timeout
         if self.arrivals and self.arrivals[0][0] <= limit:
             t, msg = self.arrivals.pop(0)
             self.t = max(self.t, t)
@@ -573,8 +575,8 @@ class Timeline(can.BusABC):
         return self.recv(timeout), False
 
 
-def estimate(pos: float) -> dict[str, float]:
-    return {"Pos_Estimate": pos, "Vel_Estimate": 0.0}
+def estimate(pos: float, vel: float = 0.0) -> dict[str, float]:
+    return {"Pos_Estimate": pos, "Vel_Estimate": vel}
 
 
 @contextmanager
@@ -787,3 +789,160 @@ def test_an_odrive_far_from_zero_is_warned_of_its_coarse_position(offset, warnin
     tolerance = (float32_step(offset) + 1 / 16384) * 2 * math.pi
     q = [s[0].q for s in run.samples if 0 in s]
     assert q and all(abs(x - offset * 2 * math.pi) <= tolerance for x in q)
+
+
+@pytest.mark.parametrize(("state", "error", "why"), [
+    (IDLE, 0, "state IDLE, axis error NONE, procedure result SUCCESS"),
+    (CLOSED_LOOP_CONTROL, DRV_FAULT,
+     "state CLOSED_LOOP_CONTROL, axis error DRV_FAULT, procedure result SUCCESS"),
+])
+def test_an_armed_drive_out_of_closed_loop_or_with_an_error_is_a_fault(state, error, why):
+    """Enabled is closed loop and no error, both: an ODrive that fell to IDLE with no error
+    (another host's Set_Axis_State, a button) or one that reports an error it still runs
+    through is no drive to command."""
+    with timeline_link("streamed") as (link, bus):
+        link.armed = True
+        for t, hb in ((0.9995, HEARTBEAT), (1.0005, {**HEARTBEAT, "Axis_State": state,
+                                                     "Axis_Error": error})):
+            bus.arrive(t - 0.0004, "Get_Encoder_Estimates", **estimate(1.0))
+            bus.arrive(t, "Heartbeat", **hb)
+            bus.t = t + 0.0005
+            link.start_cycle(1)
+            got = link.collect(bus.t + 0.002)[0]
+            if hb is HEARTBEAT:
+                assert got.enabled and got.fault is None  # the same drive, healthy
+    assert not got.enabled and got.fault == ("DriveFault", why)
+
+
+def test_the_estimates_are_turns_and_turns_per_second_in_rad():
+    with timeline_link("streamed") as (link, bus):
+        bus.arrive(1.0005, "Get_Encoder_Estimates", **estimate(-1.25, 0.5))
+        bus.t = 1.001
+        link.start_cycle(1)
+        got = link.collect(1.003)[0]
+    assert (got.q, got.qdot) == (-1.25 * 2 * math.pi, 0.5 * 2 * math.pi)
+
+
+def test_every_node_answering_within_the_window_is_collected_however_late_in_it():
+    bus = Timeline()
+    try:
+        link = ODriveLink(bus, (0, 1), link_config("streamed"), clock=bus.clock,
+                          wall=lambda: bus.t, stamps=True)
+        bus.t = 1.0
+        link.start_cycle(1)
+        bus.arrive(1.0002, "Get_Encoder_Estimates", 0, **estimate(1.0))
+        bus.arrive(1.0029, "Get_Encoder_Estimates", 1, **estimate(2.0))  # 0.1 ms to spare
+        got = link.collect(1.003)
+    finally:
+        bus.shutdown()
+    assert sorted(got) == [0, 1] and got[1].q == pytest.approx(2.0 * 2 * math.pi)
+
+
+def test_a_silent_drive_gives_no_sample_and_the_collect_ends_at_its_deadline():
+    with timeline_link("rtr") as (link, bus):
+        bus.t = 1.0
+        link.start_cycle(1)
+        assert link.collect(1.003) == {}
+        assert 1.003 <= bus.t < 1.0031  # waited the window on the link's clock, no longer
+
+
+def test_an_armed_drive_never_heard_is_heartbeat_lost_never():
+    with timeline_link("streamed") as (link, bus):
+        link.armed = True
+        bus.t = 1.0
+        link.start_cycle(1)
+        with pytest.raises(LinkError) as err:
+            link.collect(1.003)
+    assert (err.value.node, err.value.kind, err.value.detail) == (
+        0, "HeartbeatLost", "last heartbeat never (timeout 0.5 s)")
+
+
+def test_the_rtr_request_is_the_dbc_frame_with_its_length():
+    """The firmware answers a remote frame of Get_Encoder_Estimates's ID; its DLC is the
+    message's (8), as the DBC and a CAN analyser expect of it."""
+    with timeline_link("rtr") as (link, bus):
+        link.start_cycle(1)
+        (req,) = bus.sent
+    assert (req.arbitration_id, req.is_remote_frame, req.dlc, req.is_extended_id) == (
+        PROTO.frame_id("Get_Encoder_Estimates", 0), True, 8, False)
+
+
+def test_a_position_at_exactly_the_coarse_power_of_two_is_warned(caplog):
+    with timeline_link("streamed") as (link, bus):
+        link.counts_per_rev[0] = 16384
+        link.state[0].coarse_at = coarser_than_a_count(16384)
+        bus.arrive(1.0005, "Get_Encoder_Estimates", **estimate(1024.0))
+        bus.t = 1.001
+        with caplog.at_level("WARNING", logger="sarcd.link.odrive"):
+            link.start_cycle(1)
+            link.collect(1.003)
+    assert [r.getMessage() for r in caplog.records] == [
+        "node 0: at 1024 turns the ODrive's float32 position steps by 0.000122 turns, "
+        "2 counts of 16384 a turn (0.00077 rad): set its position nearer zero "
+        "(Set_Absolute_Position) to have the encoder's resolution back"]
+    assert link.state[0].coarse_at == 2048.0
+
+
+def test_a_disarm_that_fails_counts_each_frame_after_earlier_errors_and_goes_on(caplog):
+    """The daemon sends the disarm again while its send-error count moves: a failure must
+    move it from wherever earlier ones left it, and one frame's failure must not stop the
+    next (a bus driver's fault of another type than python-can's CanError)."""
+    with timeline_link("streamed") as (link, bus):
+        link.send_errors = 3
+        tried: list[int] = []
+
+        def broken(msg: can.Message, timeout: float | None = None) -> None:
+            tried.append(msg.arbitration_id)
+            raise OSError(105, "No buffer space available")
+
+        bus.send = broken
+        with caplog.at_level("ERROR", logger="sarcd.link.odrive"):
+            link.disarm()
+    assert tried == [PROTO.frame_id("Set_Input_Torque", 0), PROTO.frame_id("Set_Axis_State", 0)]
+    assert link.send_errors == 5 and not link.armed
+    assert [r.getMessage() for r in caplog.records] == [
+        "node 0: Set_Input_Torque on disarm failed", "node 0: Set_Axis_State on disarm failed"]
+
+
+def test_frames_that_are_no_reading_are_counted_and_give_no_sample():
+    """A short frame, a non-finite position or velocity, and frames of the estimate's ID that
+    are not it (a remote frame, an extended ID, an error frame) are never a sample; the
+    heartbeats that are read are counted."""
+    est_id = PROTO.frame_id("Get_Encoder_Estimates", 0)
+    good = PROTO["Get_Encoder_Estimates"].encode(estimate(1.0))
+    with timeline_link("streamed") as (link, bus):
+        for t, msg in enumerate((
+                can.Message(arbitration_id=PROTO.frame_id("Heartbeat", 0),
+                            data=PROTO["Heartbeat"].encode(HEARTBEAT)[:7],
+                            is_extended_id=False),
+                can.Message(arbitration_id=est_id, data=good[:7], is_extended_id=False),
+                can.Message(arbitration_id=est_id, is_remote_frame=True, dlc=8,
+                            is_extended_id=False),
+                can.Message(arbitration_id=est_id, data=good, is_extended_id=True),
+                can.Message(arbitration_id=est_id, data=good, is_error_frame=True,
+                            is_extended_id=False))):
+            msg.timestamp = 1.0 + t * 1e-4
+            bus.arrivals.append((msg.timestamp, msg))
+        for t, bad in ((1.0006, estimate(1.0, math.nan)), (1.0007, estimate(math.inf, 0.0))):
+            bus.arrive(t, "Get_Encoder_Estimates", **bad)
+        for t in (1.0008, 1.0009):
+            bus.arrive(t, "Heartbeat", **HEARTBEAT)
+        bus.t = 1.001
+        link.start_cycle(1)
+        assert link.collect(1.003) == {}
+    assert dict(link.bad_frames) == {"wrong_length": 2, "non_finite": 2}
+    assert link.heartbeats == 2 and link.state[0].hb_count == 2 and link.state[0].est is None
+
+
+def test_a_receive_that_fails_is_a_bus_error_with_the_drivers_words():
+    """An interface taken down under the loop (`ip link set can0 down`): python-can raises,
+    and the cycle ends in the daemon's BusError fault, not in a stack trace."""
+    with timeline_link("streamed") as (link, bus):
+        def down(timeout: float | None = None) -> can.Message | None:
+            raise can.CanOperationError("Network is down")
+
+        bus.recv = down
+        with pytest.raises(LinkError) as err:
+            link.start_cycle(1)
+    assert (err.value.node, err.value.kind, err.value.detail) == (
+        None, "BusError", "Network is down")

@@ -324,7 +324,7 @@ class ODriveLink(Link):
         """Warn, once per doubling of the step, that the drive's float32 position no longer
         resolves its encoder: the law then acts on a position quantised that coarsely."""
         step, cpr = float32_step(pos), self.counts_per_rev[n]
-        self.state[n].coarse_at = math.ldexp(1.0, math.frexp(abs(pos))[1])
+        self.state[n].coarse_at = math.ldexp(step, 24)  # where the step doubles next
         log.warning("node %d: at %.0f turns the ODrive's float32 position steps by %.3g turns, "
                     "%.3g counts of %d a turn (%.2g rad): set its position nearer zero "
                     "(Set_Absolute_Position) to have the encoder's resolution back",

@@ -580,10 +580,11 @@ def estimate(pos: float, vel: float = 0.0) -> dict[str, float]:
 
 
 @contextmanager
-def timeline_link(sampling: str) -> Iterator[tuple[ODriveLink, Timeline]]:
+def timeline_link(sampling: str, nodes: tuple[int, ...] = (0,)
+                  ) -> Iterator[tuple[ODriveLink, Timeline]]:
     bus = Timeline()
     try:
-        yield ODriveLink(bus, (0,), link_config(sampling), clock=bus.clock,
+        yield ODriveLink(bus, nodes, link_config(sampling), clock=bus.clock,
                          wall=lambda: bus.t, stamps=True), bus
     finally:
         bus.shutdown()
@@ -630,16 +631,21 @@ def test_an_estimate_queued_through_a_stall_is_as_old_as_its_stamp():
         assert link.state[0].est[2] == pytest.approx(1.0, abs=1e-5)
 
 
-def test_a_heartbeat_queued_through_a_stall_is_judged_by_its_stamp():
+@pytest.mark.parametrize("heard_at, last", [
+    (0.7, "603 ms ago"),  # queued through a stall: judged by its stamp, not its reading
+    (None, "never")])
+def test_an_armed_drive_whose_heartbeat_is_stale_or_never_came_is_heartbeat_lost(heard_at,
+                                                                                  last):
     with timeline_link("streamed") as (link, bus):
         link.armed = True
-        bus.arrive(0.7, "Heartbeat", **HEARTBEAT)
+        if heard_at is not None:
+            bus.arrive(heard_at, "Heartbeat", **HEARTBEAT)
         bus.t = 1.3
         link.start_cycle(1)
         with pytest.raises(LinkError) as err:
             link.collect(1.303)
     assert (err.value.node, err.value.kind, err.value.detail) == (
-        0, "HeartbeatLost", "last heartbeat 603 ms ago (timeout 0.5 s)")
+        0, "HeartbeatLost", f"last heartbeat {last} (timeout 0.5 s)")
 
 
 def test_a_stamp_not_to_be_believed_gives_way_to_the_time_of_reading():
@@ -824,17 +830,12 @@ def test_the_estimates_are_turns_and_turns_per_second_in_rad():
 
 
 def test_every_node_answering_within_the_window_is_collected_however_late_in_it():
-    bus = Timeline()
-    try:
-        link = ODriveLink(bus, (0, 1), link_config("streamed"), clock=bus.clock,
-                          wall=lambda: bus.t, stamps=True)
+    with timeline_link("streamed", nodes=(0, 1)) as (link, bus):
         bus.t = 1.0
         link.start_cycle(1)
         bus.arrive(1.0002, "Get_Encoder_Estimates", 0, **estimate(1.0))
         bus.arrive(1.0029, "Get_Encoder_Estimates", 1, **estimate(2.0))  # 0.1 ms to spare
         got = link.collect(1.003)
-    finally:
-        bus.shutdown()
     assert sorted(got) == [0, 1] and got[1].q == pytest.approx(2.0 * 2 * math.pi)
 
 
@@ -844,17 +845,6 @@ def test_a_silent_drive_gives_no_sample_and_the_collect_ends_at_its_deadline():
         link.start_cycle(1)
         assert link.collect(1.003) == {}
         assert 1.003 <= bus.t < 1.0031  # waited the window on the link's clock, no longer
-
-
-def test_an_armed_drive_never_heard_is_heartbeat_lost_never():
-    with timeline_link("streamed") as (link, bus):
-        link.armed = True
-        bus.t = 1.0
-        link.start_cycle(1)
-        with pytest.raises(LinkError) as err:
-            link.collect(1.003)
-    assert (err.value.node, err.value.kind, err.value.detail) == (
-        0, "HeartbeatLost", "last heartbeat never (timeout 0.5 s)")
 
 
 def test_the_rtr_request_is_the_dbc_frame_with_its_length():

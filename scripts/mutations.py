@@ -45,6 +45,7 @@ SAFETY = "tests/test_safety_frames.py"
 SIM = "tests/test_sim_safety.py"
 UDP = "tests/test_udp_filter.py"
 TRIP = "tests/test_trip_on_errors.py"
+CYCLE = "tests/test_cia402_cycle.py"
 MUTATIONS = [
     Mutation("every fault ends with zero current and Enable 0", "sarcd/daemon/core.py",
              "        self._set_state(FAULT)\n        self._disarm()\n",
@@ -383,6 +384,30 @@ MUTATIONS = [
              "math.isfinite(pos) or math.isfinite(vel)",
              ("tests/test_odrive_link.py::test_frames_that_are_no_reading_are_counted_and_give_"
               "no_sample",)),
+    Mutation("a cia402 PDO queued when the SYNC goes out is late, never this cycle's",
+             "sarcd/link/cia402.py", "            self._handle(msg, fresh=False)\n",
+             "            self._handle(msg, fresh=True)\n",
+             (f"{CYCLE}::test_what_is_queued_when_the_sync_goes_out_is_late_and_no_sample",)),
+    Mutation("a cia402 cycle forgets the last cycle's PDOs", "sarcd/link/cia402.py",
+             "            node.tpdo1 = node.tpdo2 = None\n", "            pass\n",
+             (f"{CYCLE}::test_a_new_cycle_forgets_the_last_cycles_pdos",)),
+    Mutation("a cia402 drive is enabled only when it follows the target (statusword bit 12)",
+             "sarcd/link/cia402.py",
+             'enabled = state == "OPERATION ENABLED" and bool(sw & SW_FOLLOWING)',
+             'enabled = state == "OPERATION ENABLED"',
+             (f"{CYCLE}::test_enabled_is_operation_enabled_and_following_and_else_says_why",)),
+    Mutation("an EMCY error reset keeps the fault while the generic error bit stands",
+             "sarcd/link/cia402.py", "            if code or not data[2] & ERROR_REGISTER_GENERIC:",
+             "            if True:",
+             (f"{CYCLE}::test_an_error_reset_clears_the_emcy_unless_the_generic_error_bit_"
+              "stands",)),
+    Mutation("another master's RPDO on a cia402 node is a conflict", "sarcd/link/cia402.py",
+             '        elif kind == "rpdo":', "        elif False:",
+             (f"{CYCLE}::test_another_masters_sync_or_rpdo_is_a_conflict_fresh_or_queued",)),
+    Mutation("the cia402 disarm sends zero torque before the stop", "sarcd/link/cia402.py",
+             "            for cw in (None, stop):", "            for cw in (stop,):",
+             (f"{CYCLE}::test_disarm_zeroes_the_torque_then_stops_each_with_a_sync_then_pre_"
+              "operational",)),
 ]
 
 

@@ -4,12 +4,12 @@
 # deadlines; the SARC and PD steps; the drive node's commands, watchdog and latches;
 # udp_multicast's kernel filter program; the cia402 SI units; the emulated ODrive's axis logic;
 # the position's INT32 roll-over and its extension; the axis's bookkeeping after the commands;
-# the restart interlock's record and lock; the ODrive link's cycle.
+# the restart interlock's record and lock; the ODrive and cia402 links' cycles.
 # Judged by the deterministic tests only (simulated-time rig, law, scheduler, drive node, axis
 # logic, unit decoding; the filter over loopback in-process). Prints the
 # score and every surviving mutant with its diff ("not checked": not run yet). Not in CI: on this
-# shared machine it runs 6-50 mutants a minute, about 2270 in all (the ODrive link's 329 took
-# 33 min).
+# shared machine it runs 6-120 mutants a minute, about 2700 in all (the ODrive link's 329 took
+# 33 min, the cia402 link's cycle 546 in 4.5 min).
 #
 #   bash scripts/mutmut.sh            # the selection below
 #   bash scripts/mutmut.sh 'sarcd.daemon.loop.*'   # or any mutmut name globs
@@ -61,6 +61,13 @@ SELECTION=(
   'sarcd.link.odrive.xǁODriveLinkǁ_receive__*' 'sarcd.link.odrive.xǁODriveLinkǁ_arrival__*'
   'sarcd.link.odrive.xǁODriveLinkǁ_recv__*' 'sarcd.link.odrive.xǁODriveLinkǁ_request__*'
   'sarcd.link.odrive.xǁODriveLinkǁ_send__*' 'sarcd.link.odrive.xǁODriveLinkǁ_put__*'
+  # the cia402 link's cycle (its bring-up is python-canopen's SDO and NMT, on threads)
+  'sarcd.link.cia402.xǁCia402Linkǁframes__*' 'sarcd.link.cia402.xǁCia402Linkǁ_send__*'
+  'sarcd.link.cia402.xǁCia402Linkǁ_send_heartbeat__*' 'sarcd.link.cia402.xǁCia402Linkǁstart_cycle__*'
+  'sarcd.link.cia402.xǁCia402Linkǁ_recv__*' 'sarcd.link.cia402.xǁCia402Linkǁcollect__*'
+  'sarcd.link.cia402.xǁCia402Linkǁ_handle__*' 'sarcd.link.cia402.xǁCia402Linkǁ_sample__*'
+  'sarcd.link.cia402.xǁCia402Linkǁcommand__*' 'sarcd.link.cia402.xǁCia402Linkǁdisarm__*'
+  'sarcd.link.cia402.x_state_name__*'
 )
 report_only=0
 if [ "${1:-}" = --report ]; then report_only=1; shift; fi

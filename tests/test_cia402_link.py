@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import struct
 import time
-import uuid
 from collections.abc import Callable
 
 import can
@@ -19,7 +18,7 @@ from canopen.sdo import SdoAbortedError
 from drive_emulator.cia402 import NMT_PRE_OPERATIONAL, Cia402Config
 from drive_emulator.cia402_power import PowerState
 from sarcd.link.base import LinkError, Sample
-from sarcd.link.cia402 import Cia402Link, Cia402LinkConfig, interpolation_period
+from sarcd.link.cia402 import Cia402LinkConfig, interpolation_period
 from sarcd.schema import ConfigError, build, describe
 from tests.cia402_rig import (
     ARM_S,
@@ -392,15 +391,10 @@ def test_disarm_zeroes_the_torque_before_the_stop(make_rig) -> None:
                    (0x000, bytes([0x80, 1]))]
 
 
-def test_frames_and_interpolation_period() -> None:
+def test_the_interpolation_period_is_its_coarsest_decimal_form() -> None:
     assert interpolation_period(0.001) == (1, -3)
     assert interpolation_period(0.004) == (4, -3)
     assert interpolation_period(0.0005) == (5, -4)
-    link = Cia402Link(can.Bus(interface="virtual", channel=f"f-{uuid.uuid4()}"), (1, 3), 0.001)
-    ids = {f.can_id: f for f in link.frames()}
-    assert ids[0x080].per_cycle == 1.0 and ids[0x203].dlc == 4 and ids[0x183].dlc == 6
-    assert ids[0x283].dlc == 6 and ids[0x77F].rx is False and ids[0x703].rate_hz == 10.0
-    link.bus.shutdown()
 
 
 def test_the_link_options_are_a_schema_with_units_and_clear_errors() -> None:

@@ -30,6 +30,7 @@ from sarcd.frames.odrive import DBC_PATH, odrive_protocol
 from sarcd.inspect.candump import format_line
 from sarcd.link.base import LinkError, Sample
 from sarcd.link.odrive import ODriveLink, ODriveLinkConfig, coarser_than_a_count, float32_step
+from tests import timeline
 from tests.harness import PATIENCE_S, new_channel, wait_until
 from tests.odrive_harness import odrive_config, odrives
 
@@ -535,44 +536,9 @@ def test_another_hosts_control_frame_on_our_node_is_a_conflict(name, values):
     assert exc.value.detail == f"{name} from another host on node 0"
 
 
-class Timeline(can.BusABC):
-    """Frames that arrive at set times on a clock that moves only when asked to (and by 1 us
-    each time it is read, as a real one does): freshness judged exactly, no threads."""
-
-    def __init__(self) -> None:
-        super().__init__(channel="timeline")
-        self.t = 0.0
-        self.arrivals: list[tuple[float, can.Message]] = []
-        self.sent: list[can.Message] = []
-
-    def clock(self) -> float:
-        self.t += 1e-6
-        return self.t
-
+class Timeline(timeline.Timeline):
     def arrive(self, t: float, name: str, node: int = 0, **values: float) -> None:
-        """A frame that reaches the socket at ``t``, stamped so as the kernel does."""
-        data = PROTO[name].encode(values)
-        self.arrivals.append((t, can.Message(arbitration_id=PROTO.frame_id(name, node),
-                                             data=data, is_extended_id=False, timestamp=t)))
-        self.arrivals.sort(key=lambda a: a[0])
-
-    def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        self.sent.append(msg)
-
-    def recv(self, timeout: float | None = None) -> can.Message | None:
-        # BusABC.recv would poll on until its wall-clock timeout: the whole receive is ours.
-        # No timeout is a receive that waits for good on a silent drive: a cycle that hangs.
-        assert timeout is not None, "a receive with no timeout"
-        limit = self.t + timeout
-        if self.arrivals and self.arrivals[0][0] <= limit:
-            t, msg = self.arrivals.pop(0)
-            self.t = max(self.t, t)
-            return msg
-        self.t = max(self.t, limit)
-        return None
-
-    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        return self.recv(timeout), False
+        self.put(t, PROTO.frame_id(name, node), PROTO[name].encode(values))
 
 
 def estimate(pos: float, vel: float = 0.0) -> dict[str, float]:

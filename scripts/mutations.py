@@ -4,7 +4,8 @@ count, five of the faults that are not a drive's report, seven of the velocity c
 the cia402 SI units, two of the ODrive estimate stream, four of the restart interlock,
 three of the emulated ODrive's position control, five after the session's review,
 four of the INT32 position's roll-over, one of the emulator's profile sections and one
-of the record after the commands):
+of the record after the commands, six of the cia402 link's cycle, four of the ODrive
+bring-up):
 each applied alone must make its tests fail.
 
     .venv/bin/python scripts/mutations.py [--only N,N] [--list]
@@ -46,6 +47,7 @@ SIM = "tests/test_sim_safety.py"
 UDP = "tests/test_udp_filter.py"
 TRIP = "tests/test_trip_on_errors.py"
 CYCLE = "tests/test_cia402_cycle.py"
+BRING_UP = "tests/test_odrive_bring_up.py"
 MUTATIONS = [
     Mutation("every fault ends with zero current and Enable 0", "sarcd/daemon/core.py",
              "        self._set_state(FAULT)\n        self._disarm()\n",
@@ -408,6 +410,24 @@ MUTATIONS = [
              "            for cw in (None, stop):", "            for cw in (stop,):",
              (f"{CYCLE}::test_disarm_zeroes_the_torque_then_stops_each_with_a_sync_then_pre_"
               "operational",)),
+    Mutation("an ODrive bring-up arms only on a heartbeat sent after its request",
+             "sarcd/link/odrive.py",
+             "fresh = s.hb_t is not None and s.hb_t > t_request",
+             "fresh = s.hb_t is not None",
+             (f"{BRING_UP}::test_a_closed_loop_heartbeat_from_before_the_request_does_not_arm",)),
+    Mutation("an axis error that Clear_Errors left stops the ODrive bring-up",
+             "sarcd/link/odrive.py", "if s.error and s.hb_count - hb0[n] >= 2:", "if False:",
+             (f"{BRING_UP}::test_an_axis_error_that_clear_errors_leaves_fails_at_the_second_"
+              "heartbeat_after_it",)),
+    Mutation("the ODrive bring-up feeds the watchdog while it waits", "sarcd/link/odrive.py",
+             "        if now >= next_feed:\n            for m in self.nodes:",
+             "        if False:\n            for m in self.nodes:",
+             (f"{BRING_UP}::test_a_drive_that_ignores_the_request_times_out_naming_its_state_"
+              "and_is_fed_meanwhile",)),
+    Mutation("the ODrive stream is measured only after closed loop", "sarcd/link/odrive.py",
+             "            s.arrivals.clear()\n", "            pass\n",
+             (f"{BRING_UP}::test_a_stream_that_stops_is_refused_with_its_count_in_a_budget_of_"
+              "its_own",)),
 ]
 
 

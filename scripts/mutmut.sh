@@ -4,12 +4,13 @@
 # deadlines; the SARC and PD steps; the drive node's commands, watchdog and latches;
 # udp_multicast's kernel filter program; the cia402 SI units; the emulated ODrive's axis logic;
 # the position's INT32 roll-over and its extension; the axis's bookkeeping after the commands;
-# the restart interlock's record and lock; the ODrive and cia402 links' cycles.
+# the restart interlock's record and lock; the ODrive link's cycle and bring-up, the cia402
+# link's cycle.
 # Judged by the deterministic tests only (simulated-time rig, law, scheduler, drive node, axis
 # logic, unit decoding; the filter over loopback in-process). Prints the
 # score and every surviving mutant with its diff ("not checked": not run yet). Not in CI: on this
-# shared machine it runs 6-120 mutants a minute, about 2700 in all (the ODrive link's 329 took
-# 33 min, the cia402 link's cycle 546 in 4.5 min).
+# shared machine it runs 6-120 mutants a minute, about 3000 in all (the ODrive link's cycle's 329
+# took 33 min, its bring-up's 308 4.6 min, the cia402 link's cycle's 546 4.5 min).
 #
 #   bash scripts/mutmut.sh            # the selection below
 #   bash scripts/mutmut.sh 'sarcd.daemon.loop.*'   # or any mutmut name globs
@@ -53,7 +54,7 @@ SELECTION=(
   'drive_emulator.odrive_state.*'
   'sarcd.plant.encoder.x_wrap_int32__*' 'sarcd.plant.encoder.xǁCountUnwrapǁ*'
   'sarcd.daemon.axis.xǁAxisǁbook__*' 'sarcd.daemon.interlock.*'
-  # the ODrive link's cycle (its bring-up and stream check not yet: 470 mutants more)
+  # the ODrive link: its cycle, its bring-up and the stream check
   'sarcd.link.odrive.xǁODriveLinkǁcollect__*' 'sarcd.link.odrive.xǁODriveLinkǁ_fresh__*'
   'sarcd.link.odrive.xǁODriveLinkǁ_check_heartbeats__*' 'sarcd.link.odrive.xǁODriveLinkǁ_coarse__*'
   'sarcd.link.odrive.xǁODriveLinkǁ_handle__*' 'sarcd.link.odrive.xǁODriveLinkǁcommand__*'
@@ -61,6 +62,8 @@ SELECTION=(
   'sarcd.link.odrive.xǁODriveLinkǁ_receive__*' 'sarcd.link.odrive.xǁODriveLinkǁ_arrival__*'
   'sarcd.link.odrive.xǁODriveLinkǁ_recv__*' 'sarcd.link.odrive.xǁODriveLinkǁ_request__*'
   'sarcd.link.odrive.xǁODriveLinkǁ_send__*' 'sarcd.link.odrive.xǁODriveLinkǁ_put__*'
+  'sarcd.link.odrive.xǁODriveLinkǁarm__*' 'sarcd.link.odrive.xǁODriveLinkǁ_fed_wait__*'
+  'sarcd.link.odrive.xǁODriveLinkǁ_check_stream__*'
   # the cia402 link's cycle (its bring-up is python-canopen's SDO and NMT, on threads)
   'sarcd.link.cia402.xǁCia402Linkǁframes__*' 'sarcd.link.cia402.xǁCia402Linkǁ_send__*'
   'sarcd.link.cia402.xǁCia402Linkǁ_send_heartbeat__*' 'sarcd.link.cia402.xǁCia402Linkǁstart_cycle__*'

@@ -5,7 +5,7 @@ the cia402 SI units, two of the ODrive estimate stream, four of the restart inte
 three of the emulated ODrive's position control, five after the session's review,
 four of the INT32 position's roll-over, one of the emulator's profile sections and one
 of the record after the commands, six of the cia402 link's cycle, four of the ODrive
-bring-up):
+bring-up, two of the emulated CiA 402 power state machine):
 each applied alone must make its tests fail.
 
     .venv/bin/python scripts/mutations.py [--only N,N] [--list]
@@ -48,6 +48,7 @@ UDP = "tests/test_udp_filter.py"
 TRIP = "tests/test_trip_on_errors.py"
 CYCLE = "tests/test_cia402_cycle.py"
 BRING_UP = "tests/test_odrive_bring_up.py"
+POWER = "tests/test_cia402_power.py"
 MUTATIONS = [
     Mutation("every fault ends with zero current and Enable 0", "sarcd/daemon/core.py",
              "        self._set_state(FAULT)\n        self._disarm()\n",
@@ -428,6 +429,15 @@ MUTATIONS = [
              "            s.arrivals.clear()\n", "            pass\n",
              (f"{BRING_UP}::test_a_stream_that_stops_is_refused_with_its_count_in_a_budget_of_"
               "its_own",)),
+    Mutation("the emulated CiA 402 drive leaves Fault only on the fault-reset bit's rising edge",
+             "drive_emulator/cia402_power.py",
+             "rising_reset = bool(cw & CW_FAULT_RESET) and not self.last_cw & CW_FAULT_RESET",
+             "rising_reset = bool(cw & CW_FAULT_RESET)",
+             (f"{POWER}::test_fault_reset_is_the_rising_edge_of_bit_7",)),
+    Mutation("the emulated CiA 402 drive applies torque only in Operation enabled",
+             "drive_emulator/cia402_power.py", "return self.state is S.OPERATION_ENABLED",
+             "return self.state in POWERED",
+             (f"{POWER}::test_every_command_in_every_operating_state",)),
 ]
 
 

@@ -5,7 +5,7 @@
 # udp_multicast's kernel filter program; the cia402 SI units; the emulated ODrive's axis logic;
 # the position's INT32 roll-over and its extension; the axis's bookkeeping after the commands;
 # the restart interlock's record and lock; the ODrive link's cycle and bring-up, the cia402
-# link's cycle.
+# link's cycle; the emulated CiA 402 drive's power state machine.
 # Judged by the deterministic tests only (simulated-time rig, law, scheduler, drive node, axis
 # logic, unit decoding; the filter over loopback in-process). Prints the
 # score and every surviving mutant with its diff ("not checked": not run yet). Not in CI: on this
@@ -71,6 +71,8 @@ SELECTION=(
   'sarcd.link.cia402.xǁCia402Linkǁ_handle__*' 'sarcd.link.cia402.xǁCia402Linkǁ_sample__*'
   'sarcd.link.cia402.xǁCia402Linkǁcommand__*' 'sarcd.link.cia402.xǁCia402Linkǁdisarm__*'
   'sarcd.link.cia402.x_state_name__*'
+  # the emulated CiA 402 drive's power state machine (what python-canopen's master sees)
+  'drive_emulator.cia402_power.*'
 )
 report_only=0
 if [ "${1:-}" = --report ]; then report_only=1; shift; fi

@@ -124,3 +124,42 @@ def test_statusword_is_what_python_canopen_reads(state: PowerState) -> None:
     assert bool(sw & SW_VOLTAGE_ENABLED) == (state in (
         S.READY_TO_SWITCH_ON, S.SWITCHED_ON, S.OPERATION_ENABLED, S.QUICK_STOP_ACTIVE))
     assert bool(m.statusword(limited=True) & SW_INTERNAL_LIMIT)
+
+
+# The whole statusword of each state: bits 0-3, 5, 6 of the standard's table, remote (bit 9)
+# always, voltage enabled (bit 4) with the power stage on.
+STATUSWORD = {
+    S.NOT_READY_TO_SWITCH_ON: 0x0200, S.SWITCH_ON_DISABLED: 0x0240,
+    S.READY_TO_SWITCH_ON: 0x0231, S.SWITCHED_ON: 0x0233, S.OPERATION_ENABLED: 0x0237,
+    S.QUICK_STOP_ACTIVE: 0x0217, S.FAULT_REACTION_ACTIVE: 0x020F, S.FAULT: 0x0208,
+}
+
+
+@pytest.mark.parametrize("state", list(S))
+def test_the_statusword_is_the_states_bits_with_limit_and_following_added_alone(
+        state: PowerState) -> None:
+    """Bit 11 (internal limit) where asked; bit 12 (following the target) only in Operation
+    enabled, where the drive applies it; neither by default, and neither takes the others."""
+    m = PowerMachine()
+    m.state = state
+    following = 0x1000 if state is S.OPERATION_ENABLED else 0
+    assert (m.statusword(), m.statusword(limited=True), m.statusword(following=True),
+            m.statusword(limited=True, following=True)) == (
+        STATUSWORD[state], STATUSWORD[state] | 0x0800, STATUSWORD[state] | following,
+        STATUSWORD[state] | 0x0800 | following)
+
+
+def test_the_self_test_is_transition_1_and_happens_once() -> None:
+    m = PowerMachine()
+    m.initialised()
+    m.initialised()
+    assert (m.state, m.transitions) == (S.SWITCH_ON_DISABLED, [1])
+
+
+def test_a_fault_before_any_controlword_is_reset_by_the_first_with_bit_7() -> None:
+    m = PowerMachine()
+    m.initialised()
+    m.fault()
+    m.reaction_done()
+    m.controlword(CW_FAULT_RESET)  # power-on is bit 7 low: the first one high is an edge
+    assert (m.state, m.transitions) == (S.SWITCH_ON_DISABLED, [1, 13, 14, 15])

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from dataclasses import replace
@@ -23,7 +24,16 @@ from sarcd.plant.friction import (
     level,
     slipping,
 )
-from sarcd.plant.lugre import G_FLOOR, LugreParams, bristle, step
+from sarcd.plant.lugre import (
+    CREEP_VELOCITY,
+    G_FLOOR,
+    LugreParams,
+    _relaxation,
+    bristle,
+    damping,
+    step,
+    sticking,
+)
 from sarcd.plant.motor import Motor, MotorParams
 from sarcd.plant.plant import Plant
 from sarcd.rehearsal import sim
@@ -157,6 +167,17 @@ def test_steady_state_friction_is_the_static_map(v: float) -> None:
     for _ in range(20000):
         z, f = bristle(fp.model.params, level(fp, q, abs(v)), fp.k_vis, z, v, 1e-3)
     assert f == pytest.approx(slipping(fp, q, v), rel=0.01)
+
+
+@pytest.mark.parametrize("v", [0.5, -0.5])
+def test_sticking_is_the_bristle_taking_the_motion_in_either_direction(v: float) -> None:
+    """Sliding steadily the bristle leans with the motion at g / sigma0: not stuck. Leaning
+    less than half of that, in the direction of motion or against it, it holds: stuck."""
+    g = level(LUGRE, 0.0, abs(v))
+    lean = math.copysign(g / SIGMA0, v)
+    assert [sticking(LugreParams(), g, z, v) for z in (lean, 0.6 * lean, 0.4 * lean, -lean)] \
+        == [False, False, True, True]
+    assert sticking(LugreParams(), g, lean, 0.5 * CREEP_VELOCITY)  # creeping: stuck whatever z
 
 
 def test_motor_at_constant_current_slides_on_the_static_map() -> None:
@@ -303,3 +324,61 @@ def test_emulator_runs_either_model_and_shows_presliding(kind: str, counts: tupl
                                                    rel=0.1)
     else:
         assert node.plant.motor.q == 0.0
+
+
+@pytest.mark.parametrize("x", [0.0, 1e-6, 5e-5, 9.99e-5, 1e-4, 1e-3, 0.1, 1.0, 30.0])
+def test_the_relaxation_factors_are_their_series_on_both_sides_of_the_switch(x: float) -> None:
+    """exp(-x), (1 - exp(-x))/x and its (1 - phi)/x, here summed from their Taylor series
+    (the terms are (-x)^k/k!, /(k+1)!, /(k+2)!), to 1e-14 where the module switches form."""
+    if x <= 1.0:
+        terms = [(-x) ** k for k in range(25)]
+        want = [math.fsum(t / math.factorial(k + n) for k, t in enumerate(terms))
+                for n in (0, 1, 2)]
+    else:
+        want = [math.exp(-x), (1.0 - math.exp(-x)) / x, (1.0 - (1.0 - math.exp(-x)) / x) / x]
+    assert _relaxation(x) == pytest.approx(want, rel=1e-14)
+
+
+def test_the_bristle_damping_fades_as_a_gaussian_of_speed_over_vd() -> None:
+    p = LugreParams()
+    assert [damping(p, s) for s in (0.0, 0.03, 0.06)] == pytest.approx(
+        [45.0, 45.0 / math.e, 45.0 * math.exp(-4.0)], rel=1e-12)
+    flat = LugreParams(sigma1_velocity=None)
+    assert damping(flat, 0.06) == 45.0
+
+
+@pytest.mark.parametrize(("z", "v", "h"), [(0.0, 0.5, 1e-3), (1.2e-3, -0.05, 2e-3),
+                                           (-4e-4, 0.002, 0.05)])
+def test_the_bristle_over_a_step_is_its_ode_integrated(z: float, v: float, h: float) -> None:
+    """dz/dt = v - sigma0 |v| z / g at constant v, F = sigma0 z + sigma1(|v|) dz/dt + sigma2 v:
+    the closed form's end state and mean friction against 20,000 RK4 steps of the ODE."""
+    p, g, sigma2 = LugreParams(), 1.3, 7.5
+    a = p.sigma0 * abs(v) / g
+    s1 = damping(p, abs(v))
+    n = 20000
+    dt = h / n
+    zz, total = z, 0.0
+
+    def dzdt(x: float) -> float:
+        return v - a * x
+
+    for _ in range(n):  # Simpson's rule on F over each RK4 step
+        k1 = dzdt(zz)
+        k2 = dzdt(zz + 0.5 * dt * k1)
+        k3 = dzdt(zz + 0.5 * dt * k2)
+        k4 = dzdt(zz + dt * k3)
+        mid = zz + 0.5 * dt * (k1 + k2) / 2.0
+        end = zz + dt * (k1 + 2 * k2 + 2 * k3 + k4) / 6.0
+        f = [p.sigma0 * x + s1 * dzdt(x) + sigma2 * v for x in (zz, mid, end)]
+        total += (f[0] + 4 * f[1] + f[2]) / 6.0
+        zz = end
+    b = bristle(p, g, sigma2, z, v, h)
+    assert (b.z, b.friction) == pytest.approx((zz, total / n), rel=1e-7, abs=1e-12)
+
+
+def test_a_lugre_step_holds_the_velocity_midway_unless_the_damping_is_stiff() -> None:
+    """theta = 1/2 while h (B + c1) / J <= 2: here h = 0.1 s, a ratio near 1."""
+    fr = LUGRE
+    s = step(LugreParams(), functools.partial(level, fr), 2.0, 10.0, 7.5, 0.0, 0.5, 0.0, 3.0,
+             0.1)
+    assert s.q / 0.1 == pytest.approx((0.5 + s.v) / 2.0, rel=1e-12)

@@ -56,6 +56,19 @@ def test_hysteresis_uses_deceleration_curve() -> None:
         FS - 0.2 * (1 - math.exp(-1.5)) + 7.5 * 0.3)
     assert slipping(p, 0.0, 0.3, decelerating=False) == pytest.approx(
         FS - 0.4 * (1 - math.exp(-3.0)) + 7.5 * 0.3)
+    assert slipping(p, 0.0, 0.3) == slipping(p, 0.0, 0.3, decelerating=False)  # by default
+
+
+def test_the_curve_switch_is_a_schmitt_trigger_on_the_peak_and_the_trough() -> None:
+    """Decelerating once the speed falls a band below its peak so far, accelerating again once
+    it rises a band above its trough since: a wobble inside the band keeps the curve."""
+    fr = FrictionParams(hysteresis=Hysteresis(enabled=True, speed_band=0.01))
+    m = Motor(MotorParams(friction=fr))
+    seen = []
+    for speed in (0.2, 0.5, 0.495, 0.489, 0.3, 0.305, 0.309, 0.311, 0.305, 0.302, 0.300):
+        m._track_acceleration(speed)
+        seen.append(m.decelerating)
+    assert seen == [False, False, False, True, True, True, True, False, False, False, True]
 
 
 def curve_flips(speed_band: float) -> int:
@@ -145,3 +158,118 @@ def test_advance_keeps_fractional_time() -> None:
     for _ in range(1000):
         plant.advance(0.00107, 0.0)  # not a multiple of the 50 us step
     assert plant.time == pytest.approx(1.07, abs=plant.h)
+
+
+@pytest.mark.parametrize(("friction", "error"), [
+    ({"tau_e": 1.16}, "tau_e (1.16) must not exceed tau_st - |beta1| (1.15)"),
+    ({"hysteresis": {"enabled": True, "tau_e_decel": 1.3}},
+     "hysteresis.tau_e_decel (1.3) must not exceed tau_st - |beta1| (1.15)"),
+    ({"tau_e": 1.2, "hysteresis": {"enabled": True, "tau_e_decel": 1.3}},
+     "tau_e (1.2) must not exceed tau_st - |beta1| (1.15)"),
+    ({"hysteresis": {"enabled": False, "tau_e_decel": 1.3}}, None),  # not used: no reversal
+    ({"tau_e": 1.15, "beta": [-0.35, 0.0, 0.5]}, None),  # the floor takes |beta1|
+    ({"beta": [-1.2, 0.0, 0.5]}, "tau_e (0.4) must not exceed tau_st - |beta1| (0.3)"),
+])
+def test_a_stribeck_dip_below_the_lowest_breakaway_level_is_refused_by_name(
+        friction: dict, error: str | None) -> None:
+    """A dip deeper than tau_st - |beta1| would make friction push the motor somewhere on its
+    travel: refused naming the dip (the decelerating one too, when hysteresis uses it)."""
+    data = {"plant": {"motor": {"friction": friction}}}
+    if error is None:
+        config.from_dict(sim.Scenario, data, "t.yaml")
+        return
+    with pytest.raises(config.ConfigError) as err:
+        config.from_dict(sim.Scenario, data, "t.yaml")
+    assert str(err.value) == (f"t.yaml: plant.motor.friction: {error}: friction would reverse "
+                              "sign while slipping")
+
+
+def test_static_hysteresis_with_lugre_is_refused_in_the_users_words() -> None:
+    data = {"plant": {"motor": {"friction": {"model": {"kind": "lugre"},
+                                             "hysteresis": {"enabled": True}}}}}
+    with pytest.raises(config.ConfigError) as err:
+        config.from_dict(sim.Scenario, data, "t.yaml")
+    assert str(err.value) == ("t.yaml: plant.motor.friction: hysteresis is the static model's: "
+                              "LuGre has its own frictional lag")
+
+
+# Coulomb and viscous friction alone have a closed-form solution to judge the integrator by.
+COULOMB = MotorParams(J=2.0, B=10.0, friction=FrictionParams(tau_e=0.0, beta=(0.0, 0.0, 0.0)))
+C_DAMP = 10.0 + 7.5  # B + k_vis, A s/rad
+
+
+def _run(h: float, seconds: float, current: float, v0: float) -> Motor:
+    m = Motor(COULOMB, v0=v0)
+    for _ in range(round(seconds / h)):
+        m.step(h, current)
+    return m
+
+
+def test_a_coasting_motor_stops_where_the_exact_solution_does_to_second_order() -> None:
+    """J v' = -1.5 - 17.5 v from 0.05 rad/s stops at J v0/c - (F J/c^2) ln(1 + c v0/F), inside
+    a step: the integrator finds the instant and stays there."""
+    v0, j, f = 0.05, 2.0, 1.5
+    exact = j * v0 / C_DAMP - f * j / C_DAMP**2 * math.log(1.0 + C_DAMP * v0 / f)
+    errors = []
+    for h in (1e-3, 2e-3):
+        m = _run(h, 0.5, 0.0, v0)
+        assert m.v == 0.0 and m.stuck
+        errors.append(m.q - exact)
+    assert abs(errors[0]) < 1e-7 and 3.0 < errors[1] / errors[0] < 5.0
+
+
+def test_a_reversal_inside_a_step_goes_on_the_other_way_for_the_time_left() -> None:
+    """-3 A against 0.05 rad/s: it stops within 10 ms, breaks away backwards in the same step
+    (3 A > the 1.5 A breakaway) and at 0.1 s is where the two exact arcs put it."""
+    v0, j, i, f = 0.05, 2.0, -3.0, 1.5
+    t1 = j / C_DAMP * math.log(1.0 + C_DAMP * v0 / (f - i))
+    q1 = j * v0 / C_DAMP - (f - i) * j / C_DAMP**2 * math.log(1.0 + C_DAMP * v0 / (f - i))
+    back = (-i - f) / C_DAMP  # the speed it tends to backwards
+    decay = math.exp(-C_DAMP * (0.1 - t1) / j)
+    q_exact = q1 - back * (0.1 - t1) + back * j / C_DAMP * (1.0 - decay)
+    v_exact = -back * (1.0 - decay)
+    errors = []
+    for h in (1e-3, 2e-3):
+        m = _run(h, 0.1, i, v0)
+        errors.append((m.q - q_exact, m.v - v_exact))
+    assert abs(errors[0][0]) < 3e-7 and abs(errors[0][1]) < 2e-6
+    assert 2.5 < errors[1][0] / errors[0][0] < 5.0 and 2.5 < errors[1][1] / errors[0][1] < 5.0
+
+
+@pytest.mark.parametrize("decelerating", [False, True])
+@pytest.mark.parametrize(("q", "v"), [(0.0, 0.3), (0.7, 0.3), (-1.1, -0.2), (2.0, 1.5)])
+def test_the_integrators_acceleration_is_the_friction_maps(q: float, v: float,
+                                                           decelerating: bool) -> None:
+    """The motor's own copy of the map's arithmetic (read once for speed) against
+    ``slipping``: position-dependent (beta2 != 0), Stribeck, hysteresis's other curve."""
+    fr = FrictionParams(beta=(0.35, 2.0, 0.5),
+                        hysteresis=Hysteresis(enabled=True, tau_e_decel=0.2, T0_decel=5.0))
+    p = MotorParams(friction=fr)
+    m = Motor(p, q0=q, v0=v)
+    m.decelerating = decelerating
+    h, i = 1e-9, 2.5
+    m.step(h, i)
+    expected = (i - p.B * v - slipping(fr, q, v, decelerating)) / p.J
+    assert (m.v - v) / h == pytest.approx(expected, rel=1e-5)
+
+
+def test_breaking_away_starts_from_the_breakaway_level_not_the_stribeck_dip() -> None:
+    m = Motor(MotorParams())
+    m.step(1e-9, FS + 0.5)
+    assert m.v / 1e-9 == pytest.approx(0.5 / 2.0, rel=1e-5)
+
+
+def test_the_step_is_second_order_where_friction_varies_along_the_travel() -> None:
+    """beta2 = 20 rad^-1: friction changes within a step, so the corrector must read it where
+    the predictor put the motor. Halving h quarters the error against a 1e-5 s reference."""
+    p = MotorParams(friction=FrictionParams(beta=(0.35, 20.0, 0.5)))
+
+    def run(h: float) -> float:
+        m = Motor(p, v0=0.5)
+        for _ in range(round(0.2 / h)):
+            m.step(h, 12.0)
+        return m.q
+
+    ref = run(1e-5)
+    errors = [run(h) - ref for h in (2e-3, 4e-3)]
+    assert abs(errors[0]) < 1e-6 and 3.5 < errors[1] / errors[0] < 4.5

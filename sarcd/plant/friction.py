@@ -61,11 +61,14 @@ class FrictionParams:
             raise ValueError("hysteresis is the static model's: LuGre has its own frictional lag")
         # A dip deeper than the lowest breakaway level would make friction push the motor.
         floor = self.tau_st - abs(self.beta[0])
-        deepest = max(self.tau_e, self.hysteresis.tau_e_decel if self.hysteresis.enabled else 0.0)
-        if deepest > floor:
-            raise ValueError(
-                f"tau_e ({deepest}) must not exceed tau_st - |beta1| ({floor}): friction would "
-                "reverse sign while slipping")
+        dips = [("tau_e", self.tau_e)]
+        if self.hysteresis.enabled:
+            dips.append(("hysteresis.tau_e_decel", self.hysteresis.tau_e_decel))
+        for name, dip in dips:
+            if dip > floor:
+                raise ValueError(
+                    f"{name} ({dip:g}) must not exceed tau_st - |beta1| ({floor:g}): friction "
+                    "would reverse sign while slipping")
 
 
 def breakaway(p: FrictionParams, q: float) -> float:

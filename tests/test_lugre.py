@@ -329,14 +329,18 @@ def test_emulator_runs_either_model_and_shows_presliding(kind: str, counts: tupl
 @pytest.mark.parametrize("x", [0.0, 1e-6, 5e-5, 9.99e-5, 1e-4, 1e-3, 0.1, 1.0, 30.0])
 def test_the_relaxation_factors_are_their_series_on_both_sides_of_the_switch(x: float) -> None:
     """exp(-x), (1 - exp(-x))/x and its (1 - phi)/x, here summed from their Taylor series
-    (the terms are (-x)^k/k!, /(k+1)!, /(k+2)!), to 1e-14 where the module switches form."""
+    (the terms are (-x)^k/k!, /(k+1)!, /(k+2)!). Below the switch to the closed form at
+    x = 1e-4 the module's three terms are good to their first dropped one, x^3 / 6 at most;
+    above it, the closed form's (1 - phi)/x cancels to 1.3e-12: both far below any friction
+    figure's precision, and a wrong coefficient of x^2 shows at 1e-11 or more."""
     if x <= 1.0:
         terms = [(-x) ** k for k in range(25)]
         want = [math.fsum(t / math.factorial(k + n) for k, t in enumerate(terms))
                 for n in (0, 1, 2)]
     else:
         want = [math.exp(-x), (1.0 - math.exp(-x)) / x, (1.0 - (1.0 - math.exp(-x)) / x) / x]
-    assert _relaxation(x) == pytest.approx(want, rel=1e-14)
+    rel = x**3 / 6.0 + 1e-15 if x < 1e-4 else 2e-12
+    assert _relaxation(x) == pytest.approx(want, rel=rel, abs=0.0)
 
 
 def test_the_bristle_damping_fades_as_a_gaussian_of_speed_over_vd() -> None:

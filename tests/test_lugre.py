@@ -382,7 +382,6 @@ def test_the_bristle_over_a_step_is_its_ode_integrated(z: float, v: float, h: fl
 
 def test_a_lugre_step_holds_the_velocity_midway_unless_the_damping_is_stiff() -> None:
     """theta = 1/2 while h (B + c1) / J <= 2: here h = 0.1 s, a ratio near 1."""
-    fr = LUGRE
-    s = step(LugreParams(), functools.partial(level, fr), 2.0, 10.0, 7.5, 0.0, 0.5, 0.0, 3.0,
+    s = step(LugreParams(), functools.partial(level, LUGRE), 2.0, 10.0, 7.5, 0.0, 0.5, 0.0, 3.0,
              0.1)
     assert s.q / 0.1 == pytest.approx((0.5 + s.v) / 2.0, rel=1e-12)

@@ -195,24 +195,23 @@ def test_static_hysteresis_with_lugre_is_refused_in_the_users_words() -> None:
 
 # Coulomb and viscous friction alone have a closed-form solution to judge the integrator by.
 COULOMB = MotorParams(J=2.0, B=10.0, friction=FrictionParams(tau_e=0.0, beta=(0.0, 0.0, 0.0)))
-C_DAMP = 10.0 + 7.5  # B + k_vis, A s/rad
+C_DAMP = COULOMB.B + COULOMB.friction.k_vis  # 17.5 A s/rad
 
 
-def _run(h: float, seconds: float, current: float, v0: float) -> Motor:
+def _coulomb_run(h: float, seconds: float, current: float, v0: float) -> Motor:
     m = Motor(COULOMB, v0=v0)
-    for _ in range(round(seconds / h)):
-        m.step(h, current)
+    hold(m, current, seconds, h)
     return m
 
 
 def test_a_coasting_motor_stops_where_the_exact_solution_does_to_second_order() -> None:
     """J v' = -1.5 - 17.5 v from 0.05 rad/s stops at J v0/c - (F J/c^2) ln(1 + c v0/F), inside
     a step: the integrator finds the instant and stays there."""
-    v0, j, f = 0.05, 2.0, 1.5
+    v0, j, f = 0.05, COULOMB.J, COULOMB.friction.tau_st
     exact = j * v0 / C_DAMP - f * j / C_DAMP**2 * math.log(1.0 + C_DAMP * v0 / f)
     errors = []
     for h in (1e-3, 2e-3):
-        m = _run(h, 0.5, 0.0, v0)
+        m = _coulomb_run(h, 0.5, 0.0, v0)
         assert m.v == 0.0 and m.stuck
         errors.append(m.q - exact)
     assert abs(errors[0]) < 1e-7 and 3.0 < errors[1] / errors[0] < 5.0
@@ -221,7 +220,7 @@ def test_a_coasting_motor_stops_where_the_exact_solution_does_to_second_order() 
 def test_a_reversal_inside_a_step_goes_on_the_other_way_for_the_time_left() -> None:
     """-3 A against 0.05 rad/s: it stops within 10 ms, breaks away backwards in the same step
     (3 A > the 1.5 A breakaway) and at 0.1 s is where the two exact arcs put it."""
-    v0, j, i, f = 0.05, 2.0, -3.0, 1.5
+    v0, j, i, f = 0.05, COULOMB.J, -3.0, COULOMB.friction.tau_st
     t1 = j / C_DAMP * math.log(1.0 + C_DAMP * v0 / (f - i))
     q1 = j * v0 / C_DAMP - (f - i) * j / C_DAMP**2 * math.log(1.0 + C_DAMP * v0 / (f - i))
     back = (-i - f) / C_DAMP  # the speed it tends to backwards
@@ -230,7 +229,7 @@ def test_a_reversal_inside_a_step_goes_on_the_other_way_for_the_time_left() -> N
     v_exact = -back * (1.0 - decay)
     errors = []
     for h in (1e-3, 2e-3):
-        m = _run(h, 0.1, i, v0)
+        m = _coulomb_run(h, 0.1, i, v0)
         errors.append((m.q - q_exact, m.v - v_exact))
     assert abs(errors[0][0]) < 3e-7 and abs(errors[0][1]) < 2e-6
     assert 2.5 < errors[1][0] / errors[0][0] < 5.0 and 2.5 < errors[1][1] / errors[0][1] < 5.0
@@ -266,8 +265,7 @@ def test_the_step_is_second_order_where_friction_varies_along_the_travel() -> No
 
     def run(h: float) -> float:
         m = Motor(p, v0=0.5)
-        for _ in range(round(0.2 / h)):
-            m.step(h, 12.0)
+        hold(m, 12.0, 0.2, h)
         return m.q
 
     ref = run(1e-5)

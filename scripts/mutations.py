@@ -5,7 +5,8 @@ the cia402 SI units, two of the ODrive estimate stream, four of the restart inte
 three of the emulated ODrive's position control, five after the session's review,
 four of the INT32 position's roll-over, one of the emulator's profile sections and one
 of the record after the commands, six of the cia402 link's cycle, four of the ODrive
-bring-up, two of the emulated CiA 402 power state machine):
+bring-up, two of the emulated CiA 402 power state machine, three of the frame codec's range and
+finite checks):
 each applied alone must make its tests fail.
 
     .venv/bin/python scripts/mutations.py [--only N,N] [--list]
@@ -49,6 +50,7 @@ TRIP = "tests/test_trip_on_errors.py"
 CYCLE = "tests/test_cia402_cycle.py"
 BRING_UP = "tests/test_odrive_bring_up.py"
 POWER = "tests/test_cia402_power.py"
+CODEC = "tests/test_codec_exact.py"
 MUTATIONS = [
     Mutation("every fault ends with zero current and Enable 0", "sarcd/daemon/core.py",
              "        self._set_state(FAULT)\n        self._disarm()\n",
@@ -438,6 +440,23 @@ MUTATIONS = [
              "drive_emulator/cia402_power.py", "return self.state is S.OPERATION_ENABLED",
              "return self.state in POWERED",
              (f"{POWER}::test_every_command_in_every_operating_state",)),
+    Mutation("a checked frame refuses a value outside its DBC range", "sarcd/frames/codec.py",
+             '                if checked and not lo <= v <= hi:\n                    raise '
+             'FrameError("encode"',
+             '                if False:\n                    raise FrameError("encode"',
+             (f"{CODEC}::test_checked_refuses_outside_the_dbc_range_even_where_the_bits_would_"
+              "fit", "tests/test_protocol.py::test_encode_rejects_nan_and_out_of_range")),
+    Mutation("a non-finite value is never encoded", "sarcd/frames/codec.py",
+             "if not math.isfinite(v):", "if False:",
+             (f"{CODEC}::test_unchecked_an_unscaled_integer_must_be_exact_and_a_scaled_one_is_"
+              "rounded", "tests/test_odrive_protocol.py::test_a_feed_forward_is_rounded_to_its_"
+              "step")),
+    Mutation("a received frame outside its DBC range is refused", "sarcd/frames/codec.py",
+             '            if checked and not lo <= v <= hi:\n                raise '
+             'FrameError("out_of_range"',
+             '            if False:\n                raise FrameError("out_of_range"',
+             (f"{CODEC}::test_checked_decode_refuses_one_step_past_either_end",
+              "tests/test_protocol.py::test_bad_frames_are_classified")),
 ]
 
 

@@ -5,12 +5,13 @@
 # udp_multicast's kernel filter program; the cia402 SI units; the emulated ODrive's axis logic;
 # the position's INT32 roll-over and its extension; the axis's bookkeeping after the commands;
 # the restart interlock's record and lock; the ODrive link's cycle and bring-up, the cia402
-# link's cycle; the emulated CiA 402 drive's power state machine.
+# link's cycle; the emulated CiA 402 drive's power state machine; the frame codecs.
 # Judged by the deterministic tests only (simulated-time rig, law, scheduler, drive node, axis
 # logic, unit decoding; the filter over loopback in-process). Prints the
 # score and every surviving mutant with its diff ("not checked": not run yet). Not in CI: on this
-# shared machine it runs 6-120 mutants a minute, about 3000 in all (the ODrive link's cycle's 329
-# took 33 min, its bring-up's 308 4.6 min, the cia402 link's cycle's 546 4.5 min).
+# shared machine it runs 6-120 mutants a minute, about 3500 in all (the ODrive link's cycle's 329
+# took 33 min, its bring-up's 308 4.6 min, the cia402 link's cycle's 546 4.5 min, the frame
+# codecs' 469 6 min).
 #
 #   bash scripts/mutmut.sh            # the selection below
 #   bash scripts/mutmut.sh 'sarcd.daemon.loop.*'   # or any mutmut name globs
@@ -73,6 +74,8 @@ SELECTION=(
   'sarcd.link.cia402.x_state_name__*'
   # the emulated CiA 402 drive's power state machine (what python-canopen's master sees)
   'drive_emulator.cia402_power.*'
+  # the frame codecs: sarcd's DBC, ODrive's DBC, the CANopen PDOs
+  'sarcd.frames.codec.*' 'sarcd.frames.native.*' 'sarcd.frames.odrive.*' 'sarcd.link.pdo_codec.*'
 )
 report_only=0
 if [ "${1:-}" = --report ]; then report_only=1; shift; fi

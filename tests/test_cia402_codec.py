@@ -70,3 +70,49 @@ def test_a_read_write_object_maps_both_ways() -> None:
     for receive in (True, False):
         [entry] = entries_from_od(OD, (0x60710010,), receive)
         assert (entry.index, entry.bits, entry.signed) == (0x6071, 16, True)
+
+
+def _record_od() -> canopen.objectdictionary.ObjectDictionary:
+    """An object dictionary with a record whose sub-entries are mappable: the EDS has none, and
+    a mapping names a record's entry by its subindex."""
+    od = canopen.objectdictionary
+    out = od.ObjectDictionary()
+    record = od.ODRecord("Pair", 0x2000)
+    for sub, name, kind in ((1, "A", od.INTEGER16), (2, "B", od.UNSIGNED32),
+                            (3, "C", od.UNSIGNED32)):
+        var = od.ODVariable(name, 0x2000, sub)
+        var.data_type, var.access_type, var.pdo_mappable = kind, "rw", True
+        record.add_member(var)
+    out.add_object(record)
+    return out
+
+
+def test_a_record_entry_is_mapped_by_its_subindex() -> None:
+    od = _record_od()
+    entries = entries_from_od(od, (0x20000110, 0x20000220), receive=True)
+    assert [(e.index, e.subindex, e.bits, e.signed) for e in entries] == [
+        (0x2000, 1, 16, True), (0x2000, 2, 32, False)]
+    codec = PdoCodec(entries)
+    assert codec.keys == ((0x2000, 1), (0x2000, 2)) and codec.size == 6
+    assert codec.decode(codec.encode([-2, 0xDEADBEEF])) == (-2, 0xDEADBEEF)
+    assert codec.encode([-2, 1]) == b"\xfe\xff\x01\x00\x00\x00"
+
+
+def test_a_mapping_of_exactly_64_bits_fits_and_one_more_does_not() -> None:
+    od = _record_od()
+    full = entries_from_od(od, (0x20000220, 0x20000320), receive=False)
+    assert sum(e.bits for e in full) == 64
+    with pytest.raises(MappingError) as err:
+        entries_from_od(od, (0x20000220, 0x20000320, 0x20000110), receive=False)
+    assert (err.value.abort, str(err.value)) == (0x06040042, "mapping exceeds 64 bits")
+
+
+@pytest.mark.parametrize(("words", "text"), [
+    ((0x20000410,), "0x2000:04 does not exist"),
+    ((0x21000010,), "0x2100:00 does not exist"),
+    ((0x20000120,), "0x2000:01 (32 bits) cannot be mapped"),
+])
+def test_the_refusals_name_the_entry(words, text) -> None:
+    with pytest.raises(MappingError) as err:
+        entries_from_od(_record_od(), words, receive=True)
+    assert str(err.value) == text

@@ -9,7 +9,6 @@ float. Set_Input_Pos's feed-forwards are int16 in steps of 0.001, rounded to the
 
 from __future__ import annotations
 
-import math
 from functools import cache
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -97,7 +96,3 @@ class ODriveProtocol:
 def odrive_protocol() -> ODriveProtocol:
     """The shipped DBC, read once per process."""
     return ODriveProtocol()
-
-
-def finite(*values: float) -> bool:
-    return all(math.isfinite(v) for v in values)

@@ -5,7 +5,8 @@
 # udp_multicast's kernel filter program; the cia402 SI units; the emulated ODrive's axis logic;
 # the position's INT32 roll-over and its extension; the axis's bookkeeping after the commands;
 # the restart interlock's record and lock; the ODrive link's cycle and bring-up, the cia402
-# link's cycle; the emulated CiA 402 drive's power state machine; the frame codecs.
+# link's cycle; the emulated CiA 402 drive's power state machine; the frame codecs; the
+# reference trajectories; the emulator's fault injections.
 # Judged by the deterministic tests only (simulated-time rig, law, scheduler, drive node, axis
 # logic, unit decoding; the filter over loopback in-process). Prints the
 # score and every surviving mutant with its diff ("not checked": not run yet). Not in CI: on this
@@ -76,6 +77,8 @@ SELECTION=(
   'drive_emulator.cia402_power.*'
   # the frame codecs: sarcd's DBC, ODrive's DBC, the CANopen PDOs
   'sarcd.frames.codec.*' 'sarcd.frames.native.*' 'sarcd.frames.odrive.*' 'sarcd.link.pdo_codec.*'
+  # the reference trajectories and the emulator's fault injections
+  'sarcd.control.trajectory.*' 'drive_emulator.faults.*'
 )
 report_only=0
 if [ "${1:-}" = --report ]; then report_only=1; shift; fi

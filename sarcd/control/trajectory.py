@@ -1,7 +1,8 @@
 """Reference trajectories qd(t), qd'(t), qd''(t): pure functions of time.
 
 The YAML section is tagged by ``kind``; the other keys are the fields of that kind's dataclass,
-so a key that belongs to another kind is an error rather than silently ignored.
+so a key that belongs to another kind is an error rather than silently ignored. Each kind's
+dataclass makes its own reference (``reference()``), so :func:`make` needs no list of kinds.
 """
 
 from __future__ import annotations
@@ -23,6 +24,9 @@ class Cosine:
     omega: float = option(5.0, unit="rad/s", ge=0.0, doc="angular frequency")
     offset: float = option(-0.2, unit="rad", doc="constant offset")
 
+    def reference(self) -> Callable[[float], Reference]:
+        return _harmonic(self.amplitude, self.omega, self.offset, 0.0)
+
 
 @dataclass(frozen=True)
 class Sine:
@@ -32,6 +36,9 @@ class Sine:
     omega: float = option(1.0, unit="rad/s", ge=0.0, doc="angular frequency")
     offset: float = option(0.0, unit="rad", doc="constant offset")
 
+    def reference(self) -> Callable[[float], Reference]:
+        return _harmonic(self.amplitude, self.omega, self.offset, -0.5 * math.pi)
+
 
 @dataclass(frozen=True)
 class Step:
@@ -40,6 +47,9 @@ class Step:
     height: float = option(0.1, unit="rad", doc="step height")
     t_start: float = option(0.5, unit="s", ge=0.0, doc="when the ramp starts")
     ramp: float = option(0.2, unit="s", gt=0.0, doc="ramp duration (zero velocity at both ends)")
+
+    def reference(self) -> Callable[[float], Reference]:
+        return _step(self)
 
 
 @dataclass(frozen=True)
@@ -53,7 +63,11 @@ class Trapezoid:
     dwell: float = option(0.5, unit="s", ge=0.0, doc="rest between moves")
     repeat: bool = option(False, doc="move back and forth forever instead of once")
 
+    def reference(self) -> Callable[[float], Reference]:
+        return _trapezoid(self)
 
+
+# The registry: a new kind is a dataclass with a ``reference()`` and one line here.
 KINDS: dict[str, type] = {"cosine": Cosine, "sine": Sine, "step": Step, "trapezoid": Trapezoid}
 
 
@@ -70,14 +84,8 @@ PAPER = TrajectorySpec("cosine", Cosine())
 
 
 def make(spec: TrajectorySpec) -> Callable[[float], Reference]:
-    p = spec.params
-    if spec.kind == "cosine":
-        return _harmonic(p.amplitude, p.omega, p.offset, 0.0)
-    if spec.kind == "sine":
-        return _harmonic(p.amplitude, p.omega, p.offset, -0.5 * math.pi)
-    if spec.kind == "step":
-        return _step(p)
-    return _trapezoid(p)
+    """qd(t), qd'(t), qd''(t) of a parsed section, as one function of time."""
+    return spec.params.reference()
 
 
 def _harmonic(amp: float, w: float, off: float, phase: float) -> Callable[[float], Reference]:

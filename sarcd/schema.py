@@ -174,20 +174,6 @@ def _join(prefix: str, name: str) -> str:
     return f"{prefix}.{name}" if prefix else name
 
 
-def describe(cls: type, prefix: str = "") -> list[tuple[str, str, str, str]]:
-    """Rows of (key, default, unit, doc) for documentation and ``--help``."""
-    rows = []
-    hints = typing.get_type_hints(cls)
-    for f in dataclasses.fields(cls):
-        key = _join(prefix, f.name)
-        if dataclasses.is_dataclass(hints[f.name]):
-            rows.extend(describe(hints[f.name], key))
-            continue
-        default = f.default if f.default is not dataclasses.MISSING else "(required)"
-        rows.append((key, repr(default), f.metadata.get("unit", ""), f.metadata.get("doc", "")))
-    return rows
-
-
 def as_dict(obj: Any) -> Any:
     """A dataclass as plain YAML/JSON-able data (a tagged section as its YAML mapping)."""
     if isinstance(obj, Tagged):

@@ -6,7 +6,7 @@ three of the emulated ODrive's position control, five after the session's review
 four of the INT32 position's roll-over, one of the emulator's profile sections and one
 of the record after the commands, six of the cia402 link's cycle, four of the ODrive
 bring-up, two of the emulated CiA 402 power state machine, three of the frame codec's range and
-finite checks):
+finite checks, two of the configuration schema):
 each applied alone must make its tests fail.
 
     .venv/bin/python scripts/mutations.py [--only N,N] [--list]
@@ -51,6 +51,7 @@ CYCLE = "tests/test_cia402_cycle.py"
 BRING_UP = "tests/test_odrive_bring_up.py"
 POWER = "tests/test_cia402_power.py"
 CODEC = "tests/test_codec_exact.py"
+SCHEMA = "tests/test_schema_exact.py"
 MUTATIONS = [
     Mutation("every fault ends with zero current and Enable 0", "sarcd/daemon/core.py",
              "        self._set_state(FAULT)\n        self._disarm()\n",
@@ -457,6 +458,14 @@ MUTATIONS = [
              '            if False:\n                raise FrameError("out_of_range"',
              (f"{CODEC}::test_checked_decode_refuses_one_step_past_either_end",
               "tests/test_protocol.py::test_bad_frames_are_classified")),
+    Mutation("a configuration bound 'greater than' refuses its own value", "sarcd/schema.py",
+             '("gt", lambda v, b: v > b, "greater than")',
+             '("gt", lambda v, b: v >= b, "greater than")',
+             (f"{SCHEMA}::test_each_refusal_names_the_file_the_key_and_the_rule",)),
+    Mutation("an unknown configuration key is refused, never ignored", "sarcd/schema.py",
+             "        if name not in fields:\n", "        if False:\n",
+             (f"{SCHEMA}::test_each_refusal_names_the_file_the_key_and_the_rule",
+              "tests/test_scenario_config.py")),
 ]
 
 

@@ -7,6 +7,7 @@ command); bring-up failures are provoked in the drive's object dictionary; drive
 
 from __future__ import annotations
 
+import dataclasses
 import struct
 import time
 from collections.abc import Callable
@@ -19,7 +20,7 @@ from drive_emulator.cia402 import NMT_PRE_OPERATIONAL, Cia402Config
 from drive_emulator.cia402_power import PowerState
 from sarcd.link.base import LinkError, Sample
 from sarcd.link.cia402 import Cia402LinkConfig, interpolation_period
-from sarcd.schema import ConfigError, build, describe
+from sarcd.schema import ConfigError, build
 from tests.cia402_rig import (
     ARM_S,
     PERIOD,
@@ -402,7 +403,7 @@ def test_the_link_options_are_a_schema_with_units_and_clear_errors() -> None:
     assert (cfg.stop, cfg.counts_per_rev) == ("disable_operation", 4096)
     with pytest.raises(ConfigError, match=r"cia402\.stop: must be one of"):
         build(Cia402LinkConfig, {"stop": "brake"}, "sarcd.yaml", "cia402")
-    units = {key: unit for key, _, unit, _ in describe(Cia402LinkConfig)}
+    units = {f.name: f.metadata["unit"] for f in dataclasses.fields(Cia402LinkConfig)}
     assert units["torque_constant"] == "Nm/A" and units["consumer_ms"] == "ms"
     assert build(Cia402Config, {"sync_timeout_ms": 20}).sync_timeout_ms == 20.0
 

@@ -93,7 +93,8 @@ NULL = "expected a mapping, got null (leave the key out for the defaults)"
     (EmulatorConfig, "faults: null\n", "faults"),
     (EmulatorConfig, "profile: null\n", "profile"),
     (sim.Scenario, "plant: {motor: null}\n", "plant.motor"),
-], ids=lambda v: v.__name__ if isinstance(v, type) else None)
+], ids=lambda v: v.__name__ if isinstance(v, type) else " | ".join(v.strip().splitlines()))
+# (No newline in a test's id: a node id with one cannot be selected, by mutmut or by hand.)
 def test_null_for_a_section_is_refused(tmp_path: Path, cls: type, text: str, key: str) -> None:
     f = write(tmp_path, text)
     assert refusal(cls, f) == f"{f}: {key}: {NULL}"

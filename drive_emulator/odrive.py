@@ -30,8 +30,6 @@ from drive_emulator.odrive_state import CONTROLLER_PERIOD, ODriveParams, ODriveS
 from drive_emulator.plant_clock import PlantClock
 from sarcd.frames.odrive import odrive_protocol
 from sarcd.plant.encoder import position_from_counts
-
-# The one place the plant is imported from (it moves to sarcd.plant.plant on the axes branch).
 from sarcd.plant.plant import Plant, PlantParams
 from sarcd.schema import option
 

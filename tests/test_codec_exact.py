@@ -19,6 +19,7 @@ import pytest
 from sarcd.frames.codec import FrameError, MessageLayout, read_dbc
 from sarcd.frames.native import DEFAULT_DBC, Protocol
 from sarcd.frames.odrive import DBC_PATH, ODriveProtocol
+from tests.test_protocol import random_values
 
 DBC = """\
 VERSION ""
@@ -92,10 +93,7 @@ def test_offsets_and_integer_scales_match_cantools(dbc, checked: bool) -> None:
     rng = random.Random(7)
     edges = [{s.name: (s.minimum if k == 0 else s.maximum) for s in sigs["Mixed"]}
              for k in (0, 1)]
-    for values in edges + [
-            {s.name: rng.randint(round((s.minimum - s.offset) / s.scale),
-                                 round((s.maximum - s.offset) / s.scale)) * s.scale + s.offset
-             for s in sigs["Mixed"]} for _ in range(300)]:
+    for values in edges + [random_values(lay, rng) for _ in range(300)]:
         data = lay.encode(values)
         assert data == msg.encode(values, strict=True)
         ours, theirs = lay.decode(data), msg.decode(data, decode_choices=False)
@@ -114,12 +112,9 @@ def test_the_raw_extremes_of_each_width_and_sign(dbc) -> None:
     mixed = layout(dbc, "Mixed", checked=False)
     # Every unsigned bit set (Gear and Mode: 15, Level: 65535); the signed ones at -1.
     data = bytes([0xFF] * 8)
-    assert mixed.decode(data) == msg_decode(db, "Mixed", data) == {
+    theirs = db.get_message_by_name("Mixed").decode(data, decode_choices=False)
+    assert mixed.decode(data) == theirs == {
         "Temp": -40.5, "Gear": 31, "Mode": 15, "Level": pytest.approx(660.35), "Tilt": -4}
-
-
-def msg_decode(db: cantools.database.Database, name: str, data: bytes) -> dict:
-    return db.get_message_by_name(name).decode(data, decode_choices=False, scaling=True)
 
 
 def test_checked_refuses_outside_the_dbc_range_even_where_the_bits_would_fit(dbc) -> None:
@@ -130,8 +125,8 @@ def test_checked_refuses_outside_the_dbc_range_even_where_the_bits_would_fit(dbc
         "encode", "encode: Mixed.Temp=20.5 outside [-100, 20]")
     assert refusal(checked.encode, {**ZERO, "Temp": -100.5}) == (
         "encode", "encode: Mixed.Temp=-100.5 outside [-100, 20]")
-    assert free.decode(free.encode({**ZERO, "Mode": 12}))["Mode"] == 12
     data = free.encode({**ZERO, "Mode": 12})
+    assert free.decode(data)["Mode"] == 12
     assert refusal(checked.decode, data) == (
         "out_of_range", "out_of_range: Mixed.Mode=12 outside [0, 9]")
 
@@ -200,9 +195,7 @@ def test_a_fresh_native_protocol_is_cantools_on_every_message_and_node() -> None
                 m.name, m.length, True, m.frame_id, m.comment or "")
             want_id = m.frame_id if m.name == "Sync" else m.frame_id & ~0xF | node
             assert p.ids[m.name] == codec.frame_id(node) == want_id
-            values = {s.name: rng.randint(round((s.minimum - s.offset) / s.scale),
-                                          round((s.maximum - s.offset) / s.scale))
-                      * s.scale + s.offset for s in m.signals}
+            values = random_values(codec, rng)
             fid, data = p.encode(m.name, values)
             assert (fid, data) == (want_id, m.encode(values, strict=True))
             name, from_node, back = p.decode(fid, data)

@@ -15,8 +15,9 @@ from sarcd import config
 from sarcd.daemon.settings import DaemonConfig, bus_load_pct, link_frames
 from sarcd.link.base import receive_ids
 from sarcd.link.cia402 import Cia402Link
+from sarcd.link.native import NativeLink
 from sarcd.link.odrive import ODriveLink
-from sarcd.link.profiles import make_link
+from sarcd.link.profiles import PROFILES, make_link
 from sarcd.schema import ConfigError
 from tests.harness import new_channel
 
@@ -84,13 +85,15 @@ def test_bus_load_counts_the_profile_frames_and_our_telemetry() -> None:
     assert bus_load_pct(od) == pytest.approx((2 * 135 * 1000 + 135 * 10 + 3 * 135 * 10) / 1e4)
 
 
-def test_the_daemon_builds_the_chosen_link() -> None:
-    cia = load({"link": {"kind": "cia402"}})
-    assert isinstance(make_link(cia.link, None, {1: 4096}, 1e-3, 10.0, clock=lambda: 0.0),
-                      Cia402Link)
-    od = load({"link": {"kind": "odrive"}})
-    assert isinstance(make_link(od.link, None, {1: 4096}, 1e-3, 10.0, clock=lambda: 0.0),
-                      ODriveLink)
+@pytest.mark.parametrize("kind, link_type", [("native", NativeLink), ("cia402", Cia402Link),
+                                             ("odrive", ODriveLink)])
+def test_the_daemon_builds_the_chosen_link_for_its_nodes(kind: str, link_type: type) -> None:
+    cfg = load({"link": {"kind": kind}})
+    link = make_link(cfg.link, None, {1: 4096, 3: 4096}, 1e-3, 10.0, clock=lambda: 0.0)
+    assert type(link) is link_type and link.nodes == (1, 3)
+    assert PROFILES[kind] == (type(cfg.link.params), link_type)
+    if kind != "native":  # native's section is empty: it reads the other sections
+        assert link.cfg is cfg.link.params
 
 
 def test_emulator_profile_and_its_node_range(capsys: pytest.CaptureFixture[str]) -> None:

@@ -84,7 +84,7 @@ class Daemon:
             cfg.link, bus, {a.node: a.cfg.counts_per_rev for a in self.axes}, self.period,
             cfg.loop.status_rate_hz, clock=clock, warn=self.warn.warn)
         self.telemetry = TelemetrySender(bus, self.period, self.warn.warn,
-                                         with_status=cfg.link.kind != "native")
+                                         with_status=not self.link.SENDS_STATUS)
         self.loop_rate = LoopRate(cfg.loop.rate_hz)
         self.state = STARTING
         self.fault: str | None = None

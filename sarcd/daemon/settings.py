@@ -2,17 +2,16 @@
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass, fields
 from typing import Any
 
 from sarcd import config
 from sarcd.daemon.telemetry import telemetry_frames
-from sarcd.frames.native import Protocol
+from sarcd.frames.native import native_protocol
 from sarcd.host.rt import RealtimeConfig
 from sarcd.inspect.busstats import worst_case_bits
 from sarcd.link.base import FrameSpec
-from sarcd.link.profiles import KINDS, NATIVE, NODE_RANGE, LinkSpec, profile_frames
+from sarcd.link.profiles import KINDS, NATIVE, NODE_RANGE, LinkSpec, link_class, profile_frames
 from sarcd.schema import ConfigError, option
 
 # The telemetry frames (dbc/sarcd.dbc) carry the node in the low 4 bits of their IDs, in every
@@ -99,35 +98,30 @@ def axes_of(cfg: DaemonConfig) -> tuple[AxisConfig, ...]:
     return (AxisConfig(node_id=cfg.bus.node_id, **{k: getattr(cfg, k) for k in INHERITED}),)
 
 
-@functools.cache
-def _dbc() -> Protocol:
-    # Parsed once: every DaemonConfig checks its IDs, and replace() builds many.
-    return Protocol()
-
-
-def link_only_frames(cfg: DaemonConfig, proto: Protocol | None = None) -> list[FrameSpec]:
+def link_only_frames(cfg: DaemonConfig) -> list[FrameSpec]:
     """What the chosen profile's link and drives put on the bus."""
-    return profile_frames(cfg.link, [a.node_id for a in axes_of(cfg)], cfg.loop.rate_hz,
-                          cfg.loop.status_rate_hz, proto or _dbc())
+    return list(profile_frames(cfg.link, tuple(a.node_id for a in axes_of(cfg)),
+                               cfg.loop.rate_hz, cfg.loop.status_rate_hz))
 
 
-def own_frames(cfg: DaemonConfig, proto: Protocol | None = None) -> list[FrameSpec]:
+def own_frames(cfg: DaemonConfig) -> list[FrameSpec]:
     """The daemon's own telemetry frames; ControllerStatus too where the link has no frame of
     its own for it (every profile but native)."""
-    return telemetry_frames(proto or _dbc(), [a.node_id for a in axes_of(cfg)],
-                            cfg.loop.status_rate_hz, with_status=cfg.link.kind != "native")
+    return telemetry_frames(native_protocol(), [a.node_id for a in axes_of(cfg)],
+                            cfg.loop.status_rate_hz,
+                            with_status=not link_class(cfg.link).SENDS_STATUS)
 
 
-def link_frames(cfg: DaemonConfig, proto: Protocol | None = None) -> list[FrameSpec]:
+def link_frames(cfg: DaemonConfig) -> list[FrameSpec]:
     """The link's frames and the daemon's own telemetry frames (sent in every profile)."""
-    return link_only_frames(cfg, proto) + own_frames(cfg, proto)
+    return link_only_frames(cfg) + own_frames(cfg)
 
 
-def bus_load_pct(cfg: DaemonConfig, proto: Protocol | None = None) -> float:
+def bus_load_pct(cfg: DaemonConfig) -> float:
     """Worst-case share of the bitrate taken by every frame of every axis (control frames per
     cycle, heartbeats at their rates), with the frame lengths the DBC gives."""
     bits = sum(worst_case_bits(f.dlc) * (f.per_cycle * cfg.loop.rate_hz + f.rate_hz)
-               for f in link_frames(cfg, proto))
+               for f in link_frames(cfg))
     return 100.0 * bits / (cfg.bus.bitrate or 1_000_000)
 
 
@@ -135,7 +129,7 @@ def check(cfg: DaemonConfig, source: str) -> None:
     """What the per-key schema cannot see: the rate of every axis against the bitrate, and
     each law's current clamp against what the native CurrentCommand can carry."""
     if cfg.link.kind == NATIVE.kind:
-        top = _dbc()["CurrentCommand"].by_name["Current"].maximum
+        top = native_protocol()["CurrentCommand"].by_name["Current"].maximum
         for n, a in enumerate(axes_of(cfg)):
             law = config.with_preset(a)
             limit = getattr(law, law.controller).current_limit

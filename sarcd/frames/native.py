@@ -9,6 +9,7 @@ except for a message it gives node field 0 (Sync): that one frame is for every n
 from __future__ import annotations
 
 from collections.abc import Mapping
+from functools import cache
 from pathlib import Path
 
 from sarcd.frames.codec import DBC_DIR, FrameError, MessageLayout, SignalCodec, read_dbc
@@ -71,3 +72,9 @@ class Protocol:
     def encode(self, name: str, values: Mapping[str, float]) -> tuple[int, bytes]:
         codec = self.messages[name]
         return codec.frame_id(self.node_id), codec.encode(values)
+
+
+@cache
+def native_protocol() -> Protocol:
+    """The shipped DBC, read once per process (every configuration checks its frame IDs)."""
+    return Protocol()

@@ -11,8 +11,11 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections import Counter
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import can
 
 
 @dataclass(frozen=True)
@@ -57,6 +60,20 @@ class LinkError(RuntimeError):
 
 class Link(ABC):
     """Every node of one profile on one bus."""
+
+    NODES: ClassVar[tuple[int, int]]  # the node ids the profile can address, both ends in
+    # Whether the profile's own frames carry sarcd's ControllerStatus (native's DBC has it);
+    # where they do not, the daemon sends that frame beside the drive's.
+    SENDS_STATUS: ClassVar[bool] = False
+
+    @classmethod
+    @abstractmethod
+    def build(cls, params: Any, bus: can.BusABC | None, counts_per_rev: Mapping[int, int], *,
+              period: float, status_rate_hz: float, clock: Callable[[], float],
+              warn: Callable[..., None] | None) -> Link:
+        """The link for these nodes (``counts_per_rev`` by node) from its ``link:`` section's
+        parameters, as the daemon builds every profile's. A link built on no bus only
+        answers ``frames()``: the receive filters are needed before the bus opens."""
 
     def __init__(self, nodes: Sequence[int]) -> None:
         self.nodes = tuple(nodes)

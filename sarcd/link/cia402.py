@@ -19,7 +19,7 @@ import logging
 import math
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -135,6 +135,14 @@ class _Node:
 
 
 class Cia402Link(Link):
+    NODES = (1, 127)  # CANopen node ids
+
+    @classmethod
+    def build(cls, params: Cia402LinkConfig, bus: can.BusABC | None,
+              counts_per_rev: Mapping[int, int], *, period: float, status_rate_hz: float,
+              clock: Callable[[], float], warn: Callable[..., None] | None) -> Cia402Link:
+        return cls(bus, list(counts_per_rev), period, params, clock=clock)  # type: ignore[arg-type]
+
     def __init__(self, bus: can.BusABC, nodes: Sequence[int], period: float,
                  cfg: Cia402LinkConfig | None = None, eds: Path = DEFAULT_EDS,
                  clock: Callable[[], float] = time.monotonic) -> None:

@@ -10,11 +10,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import can
 
-from sarcd.frames.native import FrameError, Protocol, SignalCodec
+from sarcd.frames.native import FrameError, Protocol, SignalCodec, native_protocol
 from sarcd.frames.states import DriveFault, DriveState
 from sarcd.link.base import FrameSpec, Link, LinkError, Sample
 from sarcd.plant.encoder import CountUnwrap, position_from_counts
@@ -24,7 +25,23 @@ DRIVE_HEARTBEAT_MAX_HZ = 100.0  # the DBC's DriveStatus rate bound, for the bus-
 Warn = Callable[..., None]
 
 
+@dataclass(frozen=True)
+class NativeLinkConfig:
+    """The native profile (dbc/sarcd.dbc) takes everything it needs from the other sections."""
+
+
 class NativeLink(Link):
+    NODES = (0, 15)  # 4 bits of node in every frame ID
+    SENDS_STATUS = True
+
+    @classmethod
+    def build(cls, params: NativeLinkConfig, bus: can.BusABC | None,
+              counts_per_rev: Mapping[int, int], *, period: float, status_rate_hz: float,
+              clock: Callable[[], float], warn: Warn | None) -> NativeLink:
+        # No bus and no warn: a link asked only for its frames.
+        return cls(bus, counts_per_rev, clock=clock, send_timeout=period,  # type: ignore[arg-type]
+                   status_rate_hz=status_rate_hz, warn=warn, proto=native_protocol())
+
     def __init__(self, bus: can.BusABC, counts_per_rev: Mapping[int, int], *,
                  clock: Callable[[], float], send_timeout: float, status_rate_hz: float,
                  warn: Warn, proto: Protocol | None = None) -> None:

@@ -118,6 +118,15 @@ def coarser_than_a_count(counts_per_rev: int) -> float:
 
 
 class ODriveLink(Link):
+    NODES = (0, 63)  # the 6-bit node field of every frame ID
+
+    @classmethod
+    def build(cls, params: ODriveLinkConfig, bus: can.BusABC | None,
+              counts_per_rev: Mapping[int, int], *, period: float, status_rate_hz: float,
+              clock: Callable[[], float], warn: Callable[..., None] | None) -> ODriveLink:
+        return cls(bus, list(counts_per_rev), params, clock=clock,  # type: ignore[arg-type]
+                   counts_per_rev=counts_per_rev)
+
     def __init__(self, bus: can.BusABC, nodes: Sequence[int], cfg: ODriveLinkConfig,
                  clock: Callable[[], float] = time.monotonic,
                  wall: Callable[[], float] = time.time, stamps: bool | None = None,

@@ -1,4 +1,5 @@
-"""In-process emulated ODrives: one thread per axis on a python-can virtual bus."""
+"""In-process emulated ODrives: one thread per axis on a python-can virtual bus, or one axis
+on a clock the test sets (``clocked``)."""
 
 from __future__ import annotations
 
@@ -7,8 +8,14 @@ from contextlib import contextmanager
 from dataclasses import replace
 
 import can
+import pytest
 
 from drive_emulator.odrive import ODriveAxis, ODriveConfig, serving
+from drive_emulator.odrive_state import CLOSED_LOOP_CONTROL
+from sarcd.frames.odrive import odrive_protocol
+from tests.harness import new_channel
+
+PROTO = odrive_protocol()
 
 
 def odrive_config(**kw: object) -> ODriveConfig:
@@ -26,3 +33,62 @@ def odrives(channel: str, nodes: Sequence[int] = (0,),
     with serving(lambda: can.Bus(interface="virtual", channel=channel), nodes,
                  cfg or ODriveConfig()) as axes:
         yield axes
+
+
+class Clocked:
+    """One axis (node 4) and a host bus; time advances only when the test says."""
+
+    def __init__(self, start: float = 0.0, **cfg: object) -> None:
+        ch = new_channel()
+        self.now = start
+        self.drive_bus = can.Bus(interface="virtual", channel=ch)
+        self.host = can.Bus(interface="virtual", channel=ch)
+        self.axis = ODriveAxis(self.drive_bus, 4, odrive_config(**cfg), clock=lambda: self.now)
+
+    def run_until(self, t: float, step: float = 0.0005) -> None:
+        while self.now < t - 1e-12:
+            self.now = min(t, self.now + step)
+            while (m := self.drive_bus.recv(timeout=0)) is not None:
+                self.axis.handle(m, self.now)
+            self.axis.tick(self.now)
+
+    def send(self, name: str, rtr: bool = False, data: bytes | None = None, **values) -> None:
+        fid = PROTO.frame_id(name, 4)
+        if rtr:
+            msg = can.Message(arbitration_id=fid, is_remote_frame=True, dlc=8,
+                              is_extended_id=False)
+        else:
+            payload = data if data is not None else PROTO[name].encode(values)
+            msg = can.Message(arbitration_id=fid, data=payload, is_extended_id=False)
+        self.host.send(msg)
+
+    def received(self) -> list[tuple[str, dict[str, float]]]:
+        out = []
+        while (m := self.host.recv(timeout=0)) is not None:
+            name, node, values = PROTO.decode_frame(m.arbitration_id, bytes(m.data),
+                                                    m.is_remote_frame)
+            assert node == 4 and values is not None
+            out.append((name, values))
+        return out
+
+    def arm(self) -> None:
+        self.send("Set_Controller_Mode", Control_Mode=1, Input_Mode=1)
+        self.send("Set_Axis_State", Axis_Requested_State=CLOSED_LOOP_CONTROL)
+        self.run_until(self.now + 0.001)
+        assert self.axis.axis.state == CLOSED_LOOP_CONTROL
+
+    def close(self) -> None:
+        self.drive_bus.shutdown()
+        self.host.shutdown()
+
+
+@pytest.fixture
+def clocked():
+    made: list[Clocked] = []
+
+    def make(**cfg: object) -> Clocked:
+        made.append(Clocked(**cfg))
+        return made[-1]
+    yield make
+    for c in made:
+        c.close()

@@ -168,30 +168,33 @@ def test_a_drive_to_host_frame_with_data_is_an_echo_the_plant_sees_and_the_watch
 
 def test_an_unknown_command_id_feeds_the_watchdog_and_is_counted(clocked):
     c = clocked(start=1.0)
-    c.axis.handle(can.Message(arbitration_id=4 << 5 | 0x1F, data=bytes(8),
-                              is_extended_id=False), 2.0)
-    assert c.axis.counts == {"unsupported": 1}
-    assert c.axis.axis.last_feed == 2.0
+    for now in (2.0, 2.01):
+        c.axis.handle(can.Message(arbitration_id=4 << 5 | 0x1F, data=bytes(8),
+                                  is_extended_id=False), now)
+    assert c.axis.counts == {"unsupported": 2}
+    assert c.axis.axis.last_feed == 2.01
 
 
 def test_a_command_without_a_handler_is_counted_not_applied(clocked):
     c = clocked()
     del c.axis._handlers["Set_Pos_Gain"]  # a message the DBC gains before the emulator does
     c.axis.handle(frame("Set_Pos_Gain", Pos_Gain=12.5), 0.5)
-    assert c.axis.counts == {"unsupported": 1}
+    c.axis.handle(frame("Set_Pos_Gain", Pos_Gain=12.5), 0.5)
+    assert c.axis.counts == {"unsupported": 2}
     assert c.axis.axis.pos_gain == c.axis.cfg.axis.pos_gain and c.axis.axis.last_feed == 0.5
 
 
 def test_a_remote_frame_of_a_command_with_data_is_refused_and_one_without_data_applied(clocked):
     c = clocked(start=1.0)
     c.axis.handle(frame("Set_Limits", rtr=True), 2.0)
-    assert c.axis.counts == {"bad_rtr": 1}
+    c.axis.handle(frame("Set_Limits", rtr=True), 2.0)
+    assert c.axis.counts == {"bad_rtr": 2}
     assert c.axis.axis.vel_limit == c.axis.cfg.axis.vel_limit
     assert c.axis.axis.last_feed == 2.0
     c.axis.handle(can.Message(arbitration_id=PROTO.frame_id("Estop", 4), is_remote_frame=True,
                               dlc=0, is_extended_id=False), 2.0625)
     assert c.axis.axis.active_errors == ESTOP_REQUESTED
-    assert c.axis.counts == {"bad_rtr": 1, "Estop": 1}
+    assert c.axis.counts == {"bad_rtr": 2, "Estop": 1}
 
 
 def test_a_short_command_reads_its_missing_bytes_as_zero_and_a_long_one_its_own_bytes(clocked):
@@ -236,37 +239,43 @@ def test_every_payload_is_the_axis_state_in_float32_as_cantools_decodes_it(clock
                                  "Disarm_Reason": ESTOP_REQUESTED}
 
 
-def test_a_request_is_answered_once_on_its_own_standard_id(clocked):
+def test_each_request_is_answered_once_on_its_own_standard_id(clocked):
     c = clocked(start=1.0, heartbeat_ms=0.0, encoder_ms=0.0)
     c.axis.handle(frame("Get_Iq", rtr=True), 2.0)
-    m = c.host.recv(timeout=0)
-    assert (m.arbitration_id, m.is_extended_id, m.is_remote_frame, m.dlc) == \
-        (4 << 5 | 0x14, False, False, 8)
+    c.axis.handle(frame("Get_Iq", rtr=True), 2.01)
+    for _ in range(2):
+        m = c.host.recv(timeout=0)
+        assert (m.arbitration_id, m.is_extended_id, m.is_remote_frame, m.dlc) == \
+            (4 << 5 | 0x14, False, False, 8)
     assert c.host.recv(timeout=0) is None
-    assert c.axis.counts == {"rtr_Get_Iq": 1, "tx_Get_Iq": 1}
-    assert c.axis.axis.last_feed == 2.0
+    assert c.axis.counts == {"rtr_Get_Iq": 2, "tx_Get_Iq": 2}
+    assert c.axis.axis.last_feed == 2.01
 
 
 def test_a_withheld_message_is_counted_and_not_sent(clocked):
     c = clocked(heartbeat_ms=0.0, encoder_ms=0.0)
     c.axis.silent.add("Get_Iq")
-    c.axis.handle(frame("Get_Iq", rtr=True), 0.001)
-    c.axis.handle(frame("Get_Error", rtr=True), 0.001)
+    for name in ("Get_Iq", "Get_Error", "Get_Iq"):
+        c.axis.handle(frame(name, rtr=True), 0.001)
     assert [PROTO.split(m.arbitration_id)[1] for m in iter(lambda: c.host.recv(timeout=0),
                                                            None)] == [PROTO.cmd["Get_Error"]]
-    assert c.axis.counts == {"rtr_Get_Iq": 1, "withheld_Get_Iq": 1, "rtr_Get_Error": 1,
+    assert c.axis.counts == {"rtr_Get_Iq": 2, "withheld_Get_Iq": 2, "rtr_Get_Error": 1,
                              "tx_Get_Error": 1}
 
 
-def test_a_send_the_bus_refuses_is_counted_and_the_axis_goes_on(clocked, monkeypatch):
+def test_a_send_the_bus_refuses_is_counted_logged_and_the_axis_goes_on(clocked, monkeypatch,
+                                                                        caplog):
     c = clocked(heartbeat_ms=0.0, encoder_ms=0.0)
 
     def full(msg: can.Message, timeout: float | None = None) -> None:
         raise can.CanOperationError("Transmit buffer full")
     monkeypatch.setattr(c.axis.bus, "send", full)
+    caplog.set_level(logging.DEBUG, logger=LOGGER)
     c.axis.handle(frame("Get_Iq", rtr=True), 0.001)
-    c.axis.tick(0.002)
-    assert c.axis.counts == {"rtr_Get_Iq": 1, "send_error": 1}
+    c.axis.handle(frame("Get_Iq", rtr=True), 0.002)
+    c.axis.tick(0.003)
+    assert c.axis.counts == {"rtr_Get_Iq": 2, "send_error": 2}
+    assert caplog.messages == ["send failed: Transmit buffer full"] * 2
 
 
 # -- the drive's tick ------------------------------------------------------------------------
@@ -386,6 +395,23 @@ def test_run_ends_when_its_duration_is_reached_on_its_own_clock(clocked):
     stop = Ticking(c, 0.0078125)
     c.axis.run(stop, duration=3 * 0.0078125)
     assert (stop.asked, c.axis.counts["tx_Heartbeat"]) == (3, 3)
+
+
+def test_run_waits_for_the_bus_no_longer_than_the_next_due_message_nor_5_ms(clocked,
+                                                                          monkeypatch):
+    c = clocked(start=1.0, heartbeat_ms=1000.0, encoder_ms=0.0)
+    c.send("Set_Limits", Velocity_Limit=3.0, Current_Limit=40.0)
+    waits = []
+    recv = c.axis.bus.recv
+
+    def timed(timeout: float | None = None) -> can.Message | None:
+        waits.append(timeout)
+        return recv(timeout=timeout)
+    monkeypatch.setattr(c.axis.bus, "recv", timed)
+    c.axis.run(Ticking(c, 0.0078125, stop_after=3))
+    # pass 1: the heartbeat is due (no wait), the queued frame, then the empty queue at once;
+    # passes 2-3: the next heartbeat is a second away, so a poll every 5 ms
+    assert waits == [0.0, 0.0, 0.005, 0.005]
 
 
 def test_run_does_nothing_when_told_to_stop_before_it_starts(clocked):

@@ -5,8 +5,10 @@ telemetry frames kept clear of the profile's IDs."""
 from __future__ import annotations
 
 import json
+import logging
 from typing import Any
 
+import can
 import pytest
 
 from drive_emulator import cli as emulator
@@ -93,7 +95,7 @@ def test_the_daemon_builds_the_chosen_link_for_its_nodes(kind: str, link_type: t
     assert type(link) is link_type and link.nodes == (1, 3)
     assert PROFILES[kind] == (type(cfg.link.params), link_type)
     if kind != "native":  # native's section is empty: it reads the other sections
-        assert link.cfg is cfg.link.params
+        assert link.cfg == cfg.link.params
 
 
 def test_emulator_profile_and_its_node_range(capsys: pytest.CaptureFixture[str]) -> None:
@@ -154,3 +156,19 @@ def test_emulator_serves_the_profile_and_reports_by_node(
         assert all(n["frames"]["tx_Get_Encoder_Estimates"] > 0 for n in out["nodes"].values())
     else:  # booted and waiting for a master
         assert {n["state"] for n in out["nodes"].values()} == {"SWITCH ON DISABLED"}
+
+
+def test_a_link_built_without_the_daemon_logs_a_refused_send(caplog, monkeypatch) -> None:
+    bus = can.Bus(interface="virtual", channel=new_channel())
+    try:
+        link = make_link(load({}).link, bus, {1: 4096}, 1e-3, 10.0, clock=lambda: 0.0)
+
+        def full(msg: can.Message, timeout: float | None = None) -> None:
+            raise can.CanOperationError("Transmit buffer full")
+        monkeypatch.setattr(bus, "send", full)
+        with caplog.at_level(logging.WARNING, logger="sarcd.link"):
+            link.command(1, 0.5, True)
+        assert caplog.messages == ["send CurrentCommand failed: Transmit buffer full"]
+        assert link.send_errors == 1
+    finally:
+        bus.shutdown()

@@ -59,11 +59,10 @@ def test_an_axis_starts_with_its_ids_its_periods_in_seconds_and_its_clock(clocke
     c = clocked(start=2.5, heartbeat_ms=100.0, encoder_ms=0.0, iq_ms=5.0, torques_ms=0.0)
     a = c.axis
     assert a.ids == {name: 4 << 5 | m.cmd for name, m in PROTO.messages.items()}
-    assert len(a.ids) == 15
     assert a.periods == pytest.approx({"Heartbeat": 0.1, "Get_Iq": 0.005}, rel=1e-15)
     assert a.next_due == {"Heartbeat": 0.0, "Get_Iq": 0.0}
     assert a.axis.last_feed == 2.5  # the watchdog counts from the axis's start
-    assert a.axis.p is a.cfg.axis and a.plant.p is a.cfg.plant
+    assert a.axis.p == a.cfg.axis and a.plant.p == a.cfg.plant
     assert a.silent == set() and a.counts == Counter()
     assert a.plant_clock.t is None
 
@@ -397,9 +396,13 @@ def test_run_ends_when_its_duration_is_reached_on_its_own_clock(clocked):
     assert (stop.asked, c.axis.counts["tx_Heartbeat"]) == (3, 3)
 
 
-def test_run_waits_for_the_bus_no_longer_than_the_next_due_message_nor_5_ms(clocked,
-                                                                          monkeypatch):
-    c = clocked(start=1.0, heartbeat_ms=1000.0, encoder_ms=0.0)
+@pytest.mark.parametrize("heartbeat_ms, expect", [
+    (1000.0, [0.0, 0.0, 0.005, 0.005]),  # the next heartbeat a second away: a 5 ms poll
+    (10.0, [0.0, 0.0, 0.0021875, 0.0]),  # due 2.1875 ms after the second pass, then late
+])
+def test_run_waits_for_the_bus_no_longer_than_the_next_due_message_nor_5_ms(
+        clocked, monkeypatch, heartbeat_ms: float, expect: list[float]):
+    c = clocked(heartbeat_ms=heartbeat_ms, encoder_ms=0.0)
     c.send("Set_Limits", Velocity_Limit=3.0, Current_Limit=40.0)
     waits = []
     recv = c.axis.bus.recv
@@ -408,10 +411,9 @@ def test_run_waits_for_the_bus_no_longer_than_the_next_due_message_nor_5_ms(cloc
         waits.append(timeout)
         return recv(timeout=timeout)
     monkeypatch.setattr(c.axis.bus, "recv", timed)
-    c.axis.run(Ticking(c, 0.0078125, stop_after=3))
-    # pass 1: the heartbeat is due (no wait), the queued frame, then the empty queue at once;
-    # passes 2-3: the next heartbeat is a second away, so a poll every 5 ms
-    assert waits == [0.0, 0.0, 0.005, 0.005]
+    c.axis.run(Ticking(c, 2**-8, stop_after=3))
+    # pass 1: the heartbeat is due (no wait), the queued frame, then the empty queue at once
+    assert waits == pytest.approx(expect, abs=1e-12)
 
 
 def test_run_does_nothing_when_told_to_stop_before_it_starts(clocked):

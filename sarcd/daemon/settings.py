@@ -105,8 +105,8 @@ def link_only_frames(cfg: DaemonConfig) -> list[FrameSpec]:
 
 
 def own_frames(cfg: DaemonConfig) -> list[FrameSpec]:
-    """The daemon's own telemetry frames; ControllerStatus too where the link has no frame of
-    its own for it (every profile but native)."""
+    """The daemon's own telemetry frames; ControllerStatus too where the link's own frames do
+    not carry it (``SENDS_STATUS``)."""
     return telemetry_frames(native_protocol(), [a.node_id for a in axes_of(cfg)],
                             cfg.loop.status_rate_hz,
                             with_status=not link_class(cfg.link).SENDS_STATUS)

@@ -15,7 +15,7 @@ from pathlib import Path
 from sarcd.frames.codec import DBC_DIR, FrameError, MessageLayout, SignalCodec, read_dbc
 
 __all__ = ["DEFAULT_DBC", "MAX_NODE", "NODE_MASK", "FrameError", "MessageCodec", "Protocol",
-           "SignalCodec"]
+           "SignalCodec", "native_protocol"]
 
 DEFAULT_DBC = DBC_DIR / "sarcd.dbc"
 NODE_BITS = 4

@@ -9,6 +9,7 @@ arrived for this cycle, never from a counter echo: CANopen PDOs and ODrive estim
 
 from __future__ import annotations
 
+import logging
 from abc import ABC, abstractmethod
 from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
@@ -58,6 +59,11 @@ class LinkError(RuntimeError):
         super().__init__(f"{kind} on {where}: {detail}")
 
 
+def plain_warn(key: str, fmt: str, *args: object) -> None:
+    """``warn`` for a link built outside the daemon, which has no rate limiter: logged as is."""
+    logging.getLogger("sarcd.link").warning(fmt, *args)
+
+
 class Link(ABC):
     """Every node of one profile on one bus."""
 
@@ -70,10 +76,11 @@ class Link(ABC):
     @abstractmethod
     def build(cls, params: Any, bus: can.BusABC | None, counts_per_rev: Mapping[int, int], *,
               period: float, status_rate_hz: float, clock: Callable[[], float],
-              warn: Callable[..., None] | None) -> Link:
+              warn: Callable[..., None]) -> Link:
         """The link for these nodes (``counts_per_rev`` by node) from its ``link:`` section's
         parameters, as the daemon builds every profile's. A link built on no bus only
-        answers ``frames()``: the receive filters are needed before the bus opens."""
+        answers ``frames()``: the receive filters are needed before the bus opens. ``warn``
+        takes a rate-limit key, then a logging format and its arguments."""
 
     def __init__(self, nodes: Sequence[int]) -> None:
         self.nodes = tuple(nodes)

@@ -140,7 +140,7 @@ class Cia402Link(Link):
     @classmethod
     def build(cls, params: Cia402LinkConfig, bus: can.BusABC | None,
               counts_per_rev: Mapping[int, int], *, period: float, status_rate_hz: float,
-              clock: Callable[[], float], warn: Callable[..., None] | None) -> Cia402Link:
+              clock: Callable[[], float], warn: Callable[..., None]) -> Cia402Link:
         return cls(bus, list(counts_per_rev), period, params, clock=clock)  # type: ignore[arg-type]
 
     def __init__(self, bus: can.BusABC, nodes: Sequence[int], period: float,

@@ -37,8 +37,7 @@ class NativeLink(Link):
     @classmethod
     def build(cls, params: NativeLinkConfig, bus: can.BusABC | None,
               counts_per_rev: Mapping[int, int], *, period: float, status_rate_hz: float,
-              clock: Callable[[], float], warn: Warn | None) -> NativeLink:
-        # No bus and no warn: a link asked only for its frames.
+              clock: Callable[[], float], warn: Warn) -> NativeLink:
         return cls(bus, counts_per_rev, clock=clock, send_timeout=period,  # type: ignore[arg-type]
                    status_rate_hz=status_rate_hz, warn=warn, proto=native_protocol())
 

@@ -123,7 +123,7 @@ class ODriveLink(Link):
     @classmethod
     def build(cls, params: ODriveLinkConfig, bus: can.BusABC | None,
               counts_per_rev: Mapping[int, int], *, period: float, status_rate_hz: float,
-              clock: Callable[[], float], warn: Callable[..., None] | None) -> ODriveLink:
+              clock: Callable[[], float], warn: Callable[..., None]) -> ODriveLink:
         return cls(bus, list(counts_per_rev), params, clock=clock,  # type: ignore[arg-type]
                    counts_per_rev=counts_per_rev)
 

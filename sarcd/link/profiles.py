@@ -10,7 +10,7 @@ from collections.abc import Callable, Mapping
 
 import can
 
-from sarcd.link.base import FrameSpec, Link
+from sarcd.link.base import FrameSpec, Link, plain_warn
 from sarcd.link.cia402 import Cia402Link, Cia402LinkConfig
 from sarcd.link.native import NativeLink, NativeLinkConfig
 from sarcd.link.odrive import ODriveLink, ODriveLinkConfig
@@ -40,7 +40,7 @@ def link_class(spec: LinkSpec) -> type[Link]:
 
 def make_link(spec: LinkSpec, bus: can.BusABC | None, counts_per_rev: Mapping[int, int],
               period: float, status_rate_hz: float, *,
-              clock: Callable[[], float], warn: Callable[..., None] | None = None) -> Link:
+              clock: Callable[[], float], warn: Callable[..., None] = plain_warn) -> Link:
     """The chosen profile's link for these nodes (``counts_per_rev`` by node); see
     ``Link.build``."""
     return link_class(spec).build(spec.params, bus, counts_per_rev, period=period,

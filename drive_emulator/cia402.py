@@ -331,7 +331,7 @@ class Cia402Drive:
         self._advance(now)
         cob, data = msg.arbitration_id, bytes(msg.data)
         if cob == 0x000:
-            self._on_nmt(data, now)
+            self._on_nmt(data)
         elif self.nmt == NMT_STOPPED:
             self.counts["ignored_stopped"] += 1
         elif cob == 0x600 + self.id:
@@ -350,7 +350,7 @@ class Cia402Drive:
                 self._heartbeat_lost = False
                 self._emcy(0x0000, self._error_register())  # the consumer's error reset
 
-    def _on_nmt(self, data: bytes, now: float) -> None:
+    def _on_nmt(self, data: bytes) -> None:
         if len(data) != 2 or data[1] not in (0, self.id):
             return
         cmd = data[0]

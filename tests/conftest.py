@@ -9,6 +9,7 @@ import pytest
 
 from sarcd.rehearsal import sim
 from sarcd.results.metrics import summary
+from tests.cia402_bench import bench  # noqa: F401  (one emulated CiA 402 drive on a test's clock)
 from tests.cia402_rig import make_rig  # noqa: F401  (the cia402 link tests' rig)
 from tests.odrive_harness import clocked  # noqa: F401  (one emulated ODrive on a test's clock)
 

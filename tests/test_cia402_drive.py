@@ -1,108 +1,20 @@
 """The emulated CiA 402 drive frame by frame: NMT, SDO (with aborts), heartbeat, EMCY, PDOs.
 
-The test is the clock: every frame is handed to the drive at a chosen time and every frame it
-sends is read back from the other end of a virtual bus, so nothing here depends on scheduling.
+The test is the clock (tests.cia402_bench's ``bench``): every frame is handed to the drive at a
+chosen time and every frame it sends is read back from the other end of a virtual bus, so
+nothing here depends on scheduling.
 """
 
 from __future__ import annotations
 
 import math
 import struct
-import uuid
 
-import can
 import pytest
 
-from drive_emulator.cia402 import Cia402Config, Cia402Drive
+from drive_emulator.cia402 import Cia402Config
 from drive_emulator.cia402_power import PowerState
-
-SYNC = (0x080, b"")
-
-
-class Bench:
-    def __init__(self, cfg: Cia402Config | None = None) -> None:
-        channel = f"cia402-drive-{uuid.uuid4()}"
-        self.t = 0.0
-        self.drive = Cia402Drive(can.Bus(interface="virtual", channel=channel), 1, cfg,
-                                 clock=lambda: self.t)
-        self.master = can.Bus(interface="virtual", channel=channel)
-        self.other: list[tuple[int, bytes]] = []  # frames that came with SDO responses
-        self.drive.boot()
-
-    def close(self) -> None:
-        self.drive.bus.shutdown()
-        self.master.shutdown()
-
-    def send(self, cob: int, data: bytes = b"", dt: float = 0.0) -> list[tuple[int, bytes]]:
-        self.t += dt
-        self.drive.handle(can.Message(arbitration_id=cob, data=data, is_extended_id=False),
-                          self.t)
-        return self.frames()
-
-    def tick(self, dt: float) -> list[tuple[int, bytes]]:
-        self.t += dt
-        self.drive.tick(self.t)
-        return self.frames()
-
-    def frames(self) -> list[tuple[int, bytes]]:
-        out = []
-        msg = self.master.recv(0.0)
-        while msg is not None:
-            out.append((msg.arbitration_id, bytes(msg.data)))
-            msg = self.master.recv(0.0)
-        return out
-
-    def sdo(self, request: bytes) -> bytes:
-        frames = self.send(0x601, request)
-        [data] = [d for c, d in frames if c == 0x581]
-        self.other += [(c, d) for c, d in frames if c != 0x581]
-        return data
-
-    def upload(self, index: int, sub: int = 0) -> bytes:
-        return self.sdo(struct.pack("<BHBI", 0x40, index, sub, 0))
-
-    def download(self, index: int, sub: int, value: int, size: int) -> bytes:
-        cmd = 0x23 | (4 - size) << 2
-        raw = value.to_bytes(size, "little", signed=value < 0).ljust(4, b"\0")
-        return self.sdo(struct.pack("<BHB", cmd, index, sub) + raw)
-
-    def read(self, index: int, sub: int = 0, signed: bool = False) -> int:
-        data = self.upload(index, sub)
-        assert data[0] & 0xE3 == 0x43, f"abort {data.hex()}"
-        size = 4 - (data[0] >> 2 & 3)
-        return int.from_bytes(data[4:4 + size], "little", signed=signed)
-
-    def write(self, index: int, sub: int, value: int, size: int) -> None:
-        data = self.download(index, sub, value, size)
-        assert data[0] == 0x60, f"abort 0x{struct.unpack_from('<I', data, 4)[0]:08X}"
-
-    def operational_enabled(self) -> None:
-        self.send(0x000, bytes([0x01, 1]))
-        self.write(0x6060, 0, 10, 1)
-        for cw in (0x06, 0x07, 0x0F):
-            self.write(0x6040, 0, cw, 2)
-        assert self.drive.power.state is PowerState.OPERATION_ENABLED
-        self.frames()
-
-
-@pytest.fixture
-def bench():
-    made = []
-
-    def make(cfg: Cia402Config | None = None) -> Bench:
-        b = Bench(cfg)
-        made.append(b)
-        return b
-
-    yield make
-    for b in made:
-        b.close()
-
-
-def abort_code(data: bytes) -> int:
-    assert data[0] == 0x80, f"not an abort: {data.hex()}"
-    return struct.unpack_from("<I", data, 4)[0]
-
+from tests.cia402_bench import SYNC, abort_code, emcys, tpdos
 
 # -- NMT and heartbeat ---------------------------------------------------------------------
 
@@ -204,16 +116,6 @@ def test_a_refused_mode_leaves_the_mode_display(bench) -> None:
 
 # -- PDOs ----------------------------------------------------------------------------------
 
-def tpdos(frames: list[tuple[int, bytes]]) -> dict[int, tuple[int, ...]]:
-    out = {}
-    for cob, data in frames:
-        if cob == 0x181:
-            out[cob] = struct.unpack("<Hi", data)
-        elif cob == 0x281:
-            out[cob] = struct.unpack("<ih", data)
-    return out
-
-
 def test_tpdos_sample_at_sync_and_rpdo_applies_at_the_next_sync(bench) -> None:
     b = bench()
     b.write(0x6060, 0, 10, 1)
@@ -302,19 +204,16 @@ def test_a_tpdo_remapped_by_sdo(bench) -> None:
     assert sw & 0x4F == 0x40 and mode == 10
 
 
-def test_a_disabled_pdo_is_not_sent(bench) -> None:
+@pytest.mark.parametrize("disabled, sent", [(0x1801, 0x181), (0x1800, 0x281)])
+def test_a_disabled_pdo_is_not_sent_and_the_others_are(bench, disabled: int, sent: int):
     b = bench()
-    b.write(0x1801, 1, 0x80000281, 4)
+    b.write(disabled, 1, 0x80000000 | b.read(disabled, 1), 4)
     b.send(0x000, bytes([0x01, 1]))
     b.frames()
-    assert [c for c, _ in b.send(*SYNC, dt=0.001)] == [0x181]
+    assert [c for c, _ in b.send(*SYNC, dt=0.001)] == [sent]
 
 
 # -- EMCY ----------------------------------------------------------------------------------
-
-def emcys(frames: list[tuple[int, bytes]]) -> list[tuple[int, int]]:
-    return [struct.unpack_from("<HB", d) for c, d in frames if c == 0x081]
-
 
 def test_rpdo_of_the_wrong_length_is_emcy_8210(bench) -> None:
     b = bench()

@@ -7,13 +7,14 @@
 # the restart interlock's record and lock; the ODrive link's cycle and bring-up, the cia402
 # link's cycle; the emulated CiA 402 drive's power state machine; the frame codecs; the
 # reference trajectories; the emulator's fault injections; the configuration schema and loaders;
-# the emulated ODrive's frames.
+# the emulated ODrive's frames; the emulated CiA 402 drive's NMT, SDO hooks, PDOs and timers.
 # Judged by the deterministic tests only (simulated-time rig, law, scheduler, drive node, axis
 # logic, unit decoding; the filter over loopback in-process). Prints the
 # score and every surviving mutant with its diff ("not checked": not run yet). Not in CI: on this
 # shared machine it runs 6-120 mutants a minute, about 4500 in all (the ODrive link's cycle's 329
 # took 33 min, its bring-up's 308 4.6 min, the cia402 link's cycle's 546 4.5 min, the frame
-# codecs' 469 6 min, the configuration's 693 7 min, the emulated ODrive's 473 25 min).
+# codecs' 469 6 min, the configuration's 693 7 min, the emulated ODrive's 473 25 min, the
+# emulated CiA 402 drive's 945 7 min).
 #
 #   bash scripts/mutmut.sh            # the selection below
 #   bash scripts/mutmut.sh 'sarcd.daemon.loop.*'   # or any mutmut name globs
@@ -84,6 +85,8 @@ SELECTION=(
   'sarcd.schema.*' 'sarcd.config.*' 'drive_emulator.config.*'
   # the emulated ODrive axis: its commands, schedules, payloads and serving loop
   'drive_emulator.odrive.*'
+  # the emulated CiA 402 drive: NMT, the SDO hooks, PDOs, EMCY and its timers
+  'drive_emulator.cia402.*'
 )
 report_only=0
 if [ "${1:-}" = --report ]; then report_only=1; shift; fi

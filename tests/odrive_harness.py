@@ -35,6 +35,18 @@ def odrives(channel: str, nodes: Sequence[int] = (0,),
         yield axes
 
 
+def frame(name: str, node: int = 4, data: bytes | None = None, rtr: bool = False,
+          extended: bool = False, **values: float) -> can.Message:
+    """A host's message to an axis: ``values`` encoded, or ``data`` as given, or a request
+    (RTR, DLC 8)."""
+    fid = PROTO.frame_id(name, node)
+    if rtr:
+        return can.Message(arbitration_id=fid, is_remote_frame=True, dlc=8,
+                           is_extended_id=extended)
+    payload = data if data is not None else PROTO[name].encode(values)
+    return can.Message(arbitration_id=fid, data=payload, is_extended_id=extended)
+
+
 class Clocked:
     """One axis (node 4) and a host bus; time advances only when the test says."""
 
@@ -53,14 +65,7 @@ class Clocked:
             self.axis.tick(self.now)
 
     def send(self, name: str, rtr: bool = False, data: bytes | None = None, **values) -> None:
-        fid = PROTO.frame_id(name, 4)
-        if rtr:
-            msg = can.Message(arbitration_id=fid, is_remote_frame=True, dlc=8,
-                              is_extended_id=False)
-        else:
-            payload = data if data is not None else PROTO[name].encode(values)
-            msg = can.Message(arbitration_id=fid, data=payload, is_extended_id=False)
-        self.host.send(msg)
+        self.host.send(frame(name, data=data, rtr=rtr, **values))
 
     def received(self) -> list[tuple[str, dict[str, float]]]:
         out = []

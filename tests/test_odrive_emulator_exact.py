@@ -25,6 +25,7 @@ from drive_emulator.odrive_state import (
     VELOCITY_CONTROL,
 )
 from sarcd.frames.odrive import odrive_protocol
+from tests.odrive_harness import frame
 
 PROTO = odrive_protocol()
 MISSING_INPUT = 0x40  # ODrive.Error, as named in the DBC's value table
@@ -33,16 +34,6 @@ LOGGER = "drive-emulator.odrive"
 
 def f32(x: float) -> float:
     return struct.unpack("<f", struct.pack("<f", x))[0]
-
-
-def frame(name: str, node: int = 4, data: bytes | None = None, rtr: bool = False,
-          extended: bool = False, **values: float) -> can.Message:
-    fid = PROTO.frame_id(name, node)
-    if rtr:
-        return can.Message(arbitration_id=fid, is_remote_frame=True, dlc=8,
-                           is_extended_id=extended)
-    payload = data if data is not None else PROTO[name].encode(values)
-    return can.Message(arbitration_id=fid, data=payload, is_extended_id=extended)
 
 
 # -- configuration and construction ----------------------------------------------------------

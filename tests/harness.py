@@ -33,6 +33,13 @@ PROTO = Protocol()
 PATIENCE_S = 30.0
 
 
+def refuse_sends(monkeypatch, bus: can.BusABC) -> None:
+    """Every send on ``bus`` fails from now on, as a full transmit queue makes it fail."""
+    def full(msg: can.Message, timeout: float | None = None) -> None:
+        raise can.CanOperationError("Transmit buffer full")
+    monkeypatch.setattr(bus, "send", full)
+
+
 def wait_until(pred: Callable[[], bool], what: str, patience: float = PATIENCE_S) -> None:
     deadline = time.monotonic() + patience
     while not pred():

@@ -26,6 +26,7 @@ from drive_emulator.cia402_power import PowerState
 from sarcd.plant.encoder import EncoderParams
 from sarcd.plant.plant import Feedback, PlantParams
 from tests.cia402_bench import SYNC, abort_code, emcys, tpdos
+from tests.harness import refuse_sends
 
 ABORT_READ_ONLY = 0x06010002
 ABORT_NO_OBJECT = 0x06020000
@@ -163,10 +164,7 @@ def test_every_counter_counts_each_event_once(bench) -> None:
 
 def test_a_send_the_bus_refuses_is_counted_each_time(bench, monkeypatch) -> None:
     b = bench(Cia402Config(heartbeat_ms=10))
-
-    def full(msg: can.Message, timeout: float | None = None) -> None:
-        raise can.CanOperationError("Transmit buffer full")
-    monkeypatch.setattr(b.drive.bus, "send", full)
+    refuse_sends(monkeypatch, b.drive.bus)
     b.tick(0.0)
     b.tick(0.01)
     assert b.drive.counts["send_error"] == 2
@@ -448,10 +446,7 @@ def test_what_the_drive_tells_its_operator(bench, caplog, monkeypatch) -> None:
     for cw in (0x06, 0x07, 0x0F):
         b.write(0x6040, 0, cw, 2)
     b.send(0x000, bytes([0x80, 1]))
-
-    def full(msg: can.Message, timeout: float | None = None) -> None:
-        raise can.CanOperationError("Transmit buffer full")
-    monkeypatch.setattr(b.drive.bus, "send", full)
+    refuse_sends(monkeypatch, b.drive.bus)
     b.send(0x000, bytes([0x81, 1]))
     enabling = ["node 1: SWITCH ON DISABLED -> READY TO SWITCH ON",
                 "node 1: READY TO SWITCH ON -> SWITCHED ON",

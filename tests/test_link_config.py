@@ -21,7 +21,7 @@ from sarcd.link.native import NativeLink
 from sarcd.link.odrive import ODriveLink
 from sarcd.link.profiles import PROFILES, make_link
 from sarcd.schema import ConfigError
-from tests.harness import new_channel
+from tests.harness import new_channel, refuse_sends
 
 
 def load(data: dict[str, Any]) -> DaemonConfig:
@@ -162,10 +162,7 @@ def test_a_link_built_without_the_daemon_logs_a_refused_send(caplog, monkeypatch
     bus = can.Bus(interface="virtual", channel=new_channel())
     try:
         link = make_link(load({}).link, bus, {1: 4096}, 1e-3, 10.0, clock=lambda: 0.0)
-
-        def full(msg: can.Message, timeout: float | None = None) -> None:
-            raise can.CanOperationError("Transmit buffer full")
-        monkeypatch.setattr(bus, "send", full)
+        refuse_sends(monkeypatch, bus)
         with caplog.at_level(logging.WARNING, logger="sarcd.link"):
             link.command(1, 0.5, True)
         assert caplog.messages == ["send CurrentCommand failed: Transmit buffer full"]

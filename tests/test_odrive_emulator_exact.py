@@ -25,6 +25,7 @@ from drive_emulator.odrive_state import (
     VELOCITY_CONTROL,
 )
 from sarcd.frames.odrive import odrive_protocol
+from tests.harness import refuse_sends
 from tests.odrive_harness import frame
 
 PROTO = odrive_protocol()
@@ -256,10 +257,7 @@ def test_a_withheld_message_is_counted_and_not_sent(clocked):
 def test_a_send_the_bus_refuses_is_counted_logged_and_the_axis_goes_on(clocked, monkeypatch,
                                                                         caplog):
     c = clocked(heartbeat_ms=0.0, encoder_ms=0.0)
-
-    def full(msg: can.Message, timeout: float | None = None) -> None:
-        raise can.CanOperationError("Transmit buffer full")
-    monkeypatch.setattr(c.axis.bus, "send", full)
+    refuse_sends(monkeypatch, c.axis.bus)
     caplog.set_level(logging.DEBUG, logger=LOGGER)
     c.axis.handle(frame("Get_Iq", rtr=True), 0.001)
     c.axis.handle(frame("Get_Iq", rtr=True), 0.002)

@@ -84,9 +84,11 @@ class Bench:
         self.write(com + 0x200, 0, len(entries), 1)
         self.write(com, 1, cob & ~0x80000000, 4)
 
-    def operational_enabled(self) -> None:
+    def operational_enabled(self, mode: int = 10) -> None:
+        """Operational and Operation enabled in ``mode`` (0: no mode chosen, CST by default)."""
         self.send(0x000, bytes([0x01, 1]))
-        self.write(0x6060, 0, 10, 1)
+        if mode:
+            self.write(0x6060, 0, mode, 1)
         for cw in (0x06, 0x07, 0x0F):
             self.write(0x6040, 0, cw, 2)
         assert self.drive.power.state is PowerState.OPERATION_ENABLED

@@ -37,16 +37,6 @@ POINT_ONE_DEGREE = 0xFF410000  # 0x60A8: 0.1 degree (CiA 402 SI unit)
 MILLI_RPM = 0xFDB44700  # 0x60A9: 0.001 rpm
 
 
-def enable(b, mode: int = 10) -> None:
-    b.send(0x000, bytes([0x01, 1]))
-    if mode:
-        b.write(0x6060, 0, mode, 1)
-    for cw in (0x06, 0x07, 0x0F):
-        b.write(0x6040, 0, cw, 2)
-    assert b.drive.power.state is PowerState.OPERATION_ENABLED
-    b.frames()
-
-
 # -- construction and configuration ---------------------------------------------------------
 @pytest.mark.parametrize("node", [0, 128])
 def test_a_node_id_outside_1_to_127_is_refused_by_number(node: int) -> None:
@@ -82,7 +72,7 @@ def test_the_si_unit_objects_exist_read_only_exactly_when_configured(bench) -> N
 def test_position_and_velocity_are_scaled_to_their_units_and_offset(bench) -> None:
     b = bench(Cia402Config(position_unit=POINT_ONE_DEGREE, velocity_unit=MILLI_RPM,
                            position_offset=1000))
-    enable(b)
+    b.operational_enabled()
     b.write(0x6071, 0, 5000, 2)  # 10 A
     for _ in range(20):
         b.tick(0.01)
@@ -101,7 +91,7 @@ def test_increments_are_offset_by_position_offset_not_against_it(bench) -> None:
 # -- what a reset restores -------------------------------------------------------------------
 def test_reset_node_restores_every_live_object_and_the_boot_values(bench) -> None:
     b = bench(Cia402Config(rated_torque=300, torque_constant=2.5))
-    enable(b)
+    b.operational_enabled()
     b.write(0x6071, 0, 250, 2)
     b.send(0x000, bytes([0x81, 1]))
     assert [b.read(i) for i in (0x6040, 0x6061, 0x6071, 0x603F)] == [0, 0, 0, 0]
@@ -155,11 +145,10 @@ def test_every_counter_counts_each_event_once(bench) -> None:
     b.send(0x000, bytes([0x02, 1]))
     b.send(*SYNC, dt=0.001)
     b.send(*SYNC, dt=0.001)
-    assert b.drive.counts - Counter({k: v for k, v in b.drive.counts.items()
-                                     if k.startswith("plant")}) == Counter({
+    assert {k: v for k, v in b.drive.counts.items() if not k.startswith("plant")} == {
         "rpdo_not_operational": 2, "nmt_0x01": 2, "rpdo_bad_length": 4, "rpdo": 5,
         "sync": 5, "tpdo": 10, "torque_clamped": 2, "fault_5000": 2, "nmt_0x02": 1,
-        "ignored_stopped": 2})
+        "ignored_stopped": 2}
 
 
 def test_a_send_the_bus_refuses_is_counted_each_time(bench, monkeypatch) -> None:
@@ -194,7 +183,7 @@ def test_remote_and_error_frames_are_not_requests(bench) -> None:
 def test_a_fault_sets_the_error_register_bits_of_its_code(bench, code: int,
                                                           register: int) -> None:
     b = bench()
-    enable(b)
+    b.operational_enabled()
     b.drive.inject_fault(code)
     assert b.drive.power.state is PowerState.OPERATION_ENABLED  # at the next tick
     assert emcys(b.tick(0.001)) == [(code, register)]
@@ -204,7 +193,7 @@ def test_a_fault_sets_the_error_register_bits_of_its_code(bench, code: int,
 
 def test_the_sync_watch_trips_one_step_past_its_timeout_not_at_it(bench) -> None:
     b = bench(Cia402Config(sync_timeout_ms=62.5))
-    enable(b)
+    b.operational_enabled()
     b.send(*SYNC, dt=0.25)
     b.tick(0.0625)  # exactly the timeout after the SYNC
     assert b.drive.power.state is PowerState.OPERATION_ENABLED
@@ -214,7 +203,7 @@ def test_the_sync_watch_trips_one_step_past_its_timeout_not_at_it(bench) -> None
 def test_the_heartbeat_consumer_trips_past_its_time_and_other_traffic_does_not_feed_it(bench):
     b = bench()
     b.write(0x1016, 1, 0x7F << 16 | 125, 4)  # master 127, 125 ms
-    enable(b)
+    b.operational_enabled()
     b.send(0x77F, b"\x05", dt=0.25)
     b.send(0x123, b"\x00", dt=0.0625)  # not the master's heartbeat
     b.tick(0.0625)  # exactly 125 ms after it
@@ -226,7 +215,7 @@ def test_the_heartbeat_consumer_trips_past_its_time_and_other_traffic_does_not_f
 # -- NMT while enabled --------------------------------------------------------------------------
 def test_a_repeated_start_keeps_the_drive_enabled_and_its_pending_set_point(bench) -> None:
     b = bench()
-    enable(b)
+    b.operational_enabled()
     b.send(0x201, struct.pack("<Hh", 0x0F, 500))
     b.send(0x000, bytes([0x01, 0]))  # start again, broadcast
     assert b.drive.power.state is PowerState.OPERATION_ENABLED
@@ -236,7 +225,7 @@ def test_a_repeated_start_keeps_the_drive_enabled_and_its_pending_set_point(benc
 
 def test_leaving_operational_while_enabled_writes_controlword_zero(bench) -> None:
     b = bench()
-    enable(b)
+    b.operational_enabled()
     b.send(0x000, bytes([0x80, 1]))
     assert b.drive.power.state is PowerState.SWITCH_ON_DISABLED
     assert b.read(0x6040) == 0
@@ -245,7 +234,7 @@ def test_leaving_operational_while_enabled_writes_controlword_zero(bench) -> Non
 # -- the output -------------------------------------------------------------------------------
 def test_enabled_outside_cst_drives_no_current_and_a_disable_clears_the_limit_flag(bench):
     b = bench()
-    enable(b, mode=0)  # no mode of operation chosen
+    b.operational_enabled(mode=0)  # no mode of operation chosen
     b.write(0x6071, 0, 1000, 2)
     b.tick(0.001)
     b.tick(0.001)
@@ -262,7 +251,7 @@ def test_enabled_outside_cst_drives_no_current_and_a_disable_clears_the_limit_fl
 
 def test_target_torque_by_sdo_and_a_zero_rated_torque_is_refused(bench) -> None:
     b = bench()
-    enable(b)
+    b.operational_enabled()
     b.write(0x6071, 0, -250, 2)
     assert b.read(0x6071, signed=True) == -250
     b.tick(0.001)
@@ -439,7 +428,7 @@ def test_run_serves_its_own_drive(bench) -> None:
 def test_what_the_drive_tells_its_operator(bench, caplog, monkeypatch) -> None:
     caplog.set_level(logging.DEBUG, logger="drive-emulator.cia402")
     b = bench()
-    enable(b)
+    b.operational_enabled()
     b.drive.inject_fault(0x5000)
     b.tick(0.001)
     b.write(0x6040, 0, 0x80, 2)

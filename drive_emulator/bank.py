@@ -1,14 +1,32 @@
-"""Several emulated drives in one process on one bus: each its own plant, watchdog, faults and
-heartbeat; one receive loop hands each frame to the drive its ID names (a Sync to every one)."""
+"""The native profile's drives in one process on one bus: each its own plant, watchdog, faults
+and heartbeat; one receive loop hands each frame to the drive its ID names (a Sync to every
+one)."""
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
-from drive_emulator.node import DriveNode
-from sarcd.frames.native import NODE_MASK
+import can
+
+from drive_emulator.faults import FaultConfig
+from drive_emulator.node import DriveNode, receive_ids
+from sarcd.frames.native import NODE_MASK, native_protocol
 from sarcd.host.rt import freeze_heap
+from sarcd.schema import as_dict
+
+if TYPE_CHECKING:
+    from drive_emulator.config import EmulatorConfig
+
+log = logging.getLogger("drive-emulator")
+
+
+@dataclass(frozen=True)
+class NativeDrive:
+    """The native profile's drive is the top-level ``drive:`` and ``faults:`` sections."""
 
 
 class DriveBank:
@@ -48,3 +66,27 @@ class DriveBank:
                 node.tick(now)
             if duration is not None and now - start >= duration:
                 break
+
+
+def native_receive_ids(nodes: Sequence[int]) -> list[int]:
+    """What the native drives at ``nodes`` receive: their kernel filters on SocketCAN, so that
+    other traffic never wakes the emulator, as a real drive's acceptance filter keeps it from
+    its CPU."""
+    return receive_ids(native_protocol(), nodes)
+
+
+def emulate(bus: can.BusABC, _params: NativeDrive, drives: Sequence[EmulatorConfig],
+            should_stop: Callable[[], bool],
+            clock: Callable[[], float] = time.monotonic) -> dict[str, dict[str, Any]]:
+    """Serve ``drives`` (one single-drive config each) until ``should_stop()``; what each did,
+    by node."""
+    nodes = [DriveNode(bus, d, clock=clock) for d in drives]
+    for node in nodes:
+        if node.inject.active:
+            log.warning("FAULT INJECTION ACTIVE on node %d: %s", node.proto.node_id,
+                        {k: v for k, v in as_dict(node.cfg.faults).items()
+                         if v != getattr(FaultConfig(), k)})
+    (nodes[0] if len(nodes) == 1 else DriveBank(nodes, clock)).run(should_stop)
+    return {str(n.proto.node_id): {"frames": dict(n.counts), "faults": dict(n.faults),
+                                   "injected": dict(n.inject.injected), "state": n.state}
+            for n in nodes}

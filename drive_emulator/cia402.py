@@ -17,6 +17,7 @@ from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import can
 import canopen
@@ -31,6 +32,9 @@ from sarcd.link.pdo_codec import MappingError, PdoCodec, entries_from_od
 from sarcd.plant.encoder import wrap_int32
 from sarcd.plant.plant import Plant, PlantParams
 from sarcd.schema import option
+
+if TYPE_CHECKING:
+    from drive_emulator.config import EmulatorConfig
 
 log = logging.getLogger("drive-emulator.cia402")
 
@@ -560,3 +564,13 @@ def serve(bus: can.BusABC, drives: Sequence[Cia402Drive], should_stop: Callable[
         for d in drives:
             d.tick(now)
 
+
+def emulate(bus: can.BusABC, params: Cia402Config, drives: Sequence[EmulatorConfig],
+            should_stop: Callable[[], bool],
+            clock: Callable[[], float] = time.monotonic) -> dict[str, dict[str, Any]]:
+    """``drive-emulator --profile cia402``: ``drives`` (one single-drive config each, its node
+    id and plant) served until ``should_stop()``; what each did, by node."""
+    nodes = [Cia402Drive(bus, d.bus.node_id, params, d.plant, clock=clock) for d in drives]
+    serve(bus, nodes, should_stop, clock)
+    return {str(n.id): {"frames": dict(n.counts), "state": n.power.state.value,
+                        "emcy": [f"0x{c:04X}" for c in n.emcy_sent]} for n in nodes}

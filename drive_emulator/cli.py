@@ -14,11 +14,9 @@ import time
 from dataclasses import fields, replace
 from typing import Any
 
-from drive_emulator.bank import DriveBank
-from drive_emulator.config import PROFILES, DriveProfile, EmulatorConfig, check_nodes, drives_of
+from drive_emulator.config import DriveProfile, EmulatorConfig, check_nodes, drives_of
 from drive_emulator.faults import FaultConfig
-from drive_emulator.node import DriveNode, receive_ids
-from drive_emulator.profiles import serve_profile
+from drive_emulator.profiles import KINDS, PROFILES
 from sarcd import config
 from sarcd.cli.common import (
     EXIT_OK,
@@ -30,10 +28,9 @@ from sarcd.cli.common import (
     realtime_from_flags,
     setup_logging,
 )
-from sarcd.frames.native import Protocol
 from sarcd.host import rt
 from sarcd.host.bus import BusOpenError, open_bus
-from sarcd.schema import ConfigError, as_dict
+from sarcd.schema import ConfigError
 
 log = logging.getLogger("drive-emulator")
 
@@ -43,7 +40,7 @@ def parser() -> Parser:
                epilog="example: drive-emulator --iface vcan0 --config config/emulator.yaml")
     p.add_argument("--iface", metavar="CHANNEL", help="bus channel (bus.channel)")
     p.add_argument("--interface", help="python-can interface (bus.interface)")
-    p.add_argument("--profile", choices=tuple(PROFILES),
+    p.add_argument("--profile", choices=tuple(KINDS),
                    help="what the drives speak (profile.kind; another kind than the config's "
                         "takes that kind's defaults); default native")
     p.add_argument("--node-id", type=int, metavar="N",
@@ -92,7 +89,7 @@ def with_flags(cfg: EmulatorConfig, args: Any) -> EmulatorConfig:
                                               "gives every node id)")
     profile = cfg.profile
     if args.profile is not None and args.profile != profile.kind:
-        profile = DriveProfile(args.profile, PROFILES[args.profile]())
+        profile = DriveProfile(args.profile, KINDS[args.profile]())
     if args.node_id is not None:
         check_nodes(profile.kind, (args.node_id,), "command line", "--node-id")
     bus = config.override(cfg.bus, "command line", channel=args.iface,
@@ -114,7 +111,8 @@ def main(argv: list[str] | None = None) -> int:
         cfg = config.load(EmulatorConfig, args.config) if args.config else EmulatorConfig()
         cfg = with_flags(cfg, args)
         inject = parse_inject(args.inject)  # flags apply to every emulated drive
-        if inject and cfg.profile.kind != "native":
+        served = PROFILES[cfg.profile.kind]
+        if inject and not served.native_sections:
             raise ConfigError("--inject", "", "fault injection is the native profile's")
         check_nodes(cfg.profile.kind, args.nodes or (cfg.bus.node_id,), "command line",
                     "--nodes" if args.nodes else "--node-id")
@@ -128,12 +126,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.nodes is not None and len(set(args.nodes)) != len(args.nodes):
         log.error("--nodes: a node id given twice")
         return EXIT_USAGE
-    # The native drives' frames only (kernel filters on SocketCAN): other traffic on the bus
-    # never wakes the emulator, as a real drive's acceptance filter keeps it from its CPU.
-    ids = receive_ids(Protocol(), [d.bus.node_id for d in drives]) \
-        if cfg.profile.kind == "native" else None
+    node_ids = [d.bus.node_id for d in drives]
     try:
-        bus = open_bus(cfg.bus, ids)
+        bus = open_bus(cfg.bus, served.receive_ids(node_ids) if served.receive_ids else None)
     except BusOpenError as exc:
         log.error("%s", exc)
         return EXIT_RUNTIME
@@ -144,49 +139,30 @@ def main(argv: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
-    if cfg.profile.kind != "native":
-        realtime = rt.apply(cfg.realtime)
-        log.info("node%s %s on %s %s, %s profile, plant at %s Hz",
-                 "s" if len(drives) > 1 else "", ", ".join(str(d.bus.node_id) for d in drives),
-                 cfg.bus.interface, cfg.bus.channel, cfg.profile.kind,
-                 ", ".join(f"{d.plant.rate_hz:g}" for d in drives))
-        try:
-            per_node = serve_profile(bus, cfg, drives, lambda: bool(stopping), args.duration)
-        finally:
-            bus.shutdown()
-        if args.json:
-            sys.stdout.write(json.dumps({"profile": cfg.profile.kind, "nodes": per_node,
-                                         "cpu_s": time.process_time(),
-                                         "realtime": realtime}) + "\n")
-        return EXIT_OK
-    nodes = [DriveNode(bus, d) for d in drives]
-    for node in nodes:
-        if node.inject.active:
-            log.warning("FAULT INJECTION ACTIVE on node %d: %s", node.proto.node_id,
-                        {k: v for k, v in as_dict(node.cfg.faults).items()
-                         if v != getattr(FaultConfig(), k)})
     realtime = rt.apply(cfg.realtime)
-    log.info("node%s %s on %s %s, plant at %s Hz", "s" if len(nodes) > 1 else "",
-             ", ".join(str(d.bus.node_id) for d in drives), cfg.bus.interface, cfg.bus.channel,
-             ", ".join(f"{d.plant.rate_hz:g}" for d in drives))
+    log.info("node%s %s on %s %s, %s profile, plant at %s Hz", "s" if len(drives) > 1 else "",
+             ", ".join(map(str, node_ids)), cfg.bus.interface, cfg.bus.channel,
+             cfg.profile.kind, ", ".join(f"{d.plant.rate_hz:g}" for d in drives))
     started = time.monotonic()
+
+    def done() -> bool:
+        return bool(stopping) or (args.duration is not None
+                                  and time.monotonic() - started >= args.duration)
+
     try:
-        (nodes[0] if len(nodes) == 1 else DriveBank(nodes)).run(lambda: bool(stopping),
-                                                                 args.duration)
+        per_node = served.emulate(bus, cfg.profile.params, drives, done)
+    except BusOpenError as exc:  # a further axis's own connection
+        log.error("%s", exc)
+        return EXIT_RUNTIME
     finally:
         bus.shutdown()
     if args.json:
-        per_node = {str(n.proto.node_id): report(n) for n in nodes}
-        out = {**per_node[str(nodes[0].proto.node_id)], "nodes": per_node,
+        # The first node's report at the top level too, as from a one-drive emulator.
+        out = {**per_node[str(node_ids[0])], "profile": cfg.profile.kind, "nodes": per_node,
                "cpu_s": time.process_time(), "wall_s": time.monotonic() - started,
                "realtime": realtime}
         sys.stdout.write(json.dumps(out) + "\n")
     return EXIT_OK
-
-
-def report(node: DriveNode) -> dict[str, Any]:
-    return {"frames": dict(node.counts), "faults": dict(node.faults),
-            "injected": dict(node.inject.injected), "state": node.state}
 
 
 if __name__ == "__main__":

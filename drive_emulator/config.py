@@ -5,9 +5,9 @@ from __future__ import annotations
 from dataclasses import dataclass, fields, replace
 from typing import Any
 
-from drive_emulator.cia402 import Cia402Config
+from drive_emulator.bank import NativeDrive
 from drive_emulator.faults import FaultConfig
-from drive_emulator.odrive import ODriveConfig
+from drive_emulator.profiles import KINDS, PROFILES
 from sarcd import config
 from sarcd.config import BusConfig
 from sarcd.host.rt import RealtimeConfig
@@ -46,26 +46,10 @@ class EmulatedAxis(DriveSections):
     node_id: int = option(1, ge=0, le=127, doc="the drive's node id, in the profile's range")
 
 
-@dataclass(frozen=True)
-class NativeDrive:
-    """The native profile's drive is the top-level ``drive:`` and ``faults:`` sections."""
-
-
-@dataclass(frozen=True)
-class EmulatedODrive(ODriveConfig):
-    """An ODrive axis; its plant is the top-level ``plant:``."""
-
-    encoder_ms: float = option(1.0, unit="ms", ge=0.0, le=60_000.0,
-                               doc="axis.config.can.encoder_msg_rate_ms, sarcd's odrive link "
-                                   "default; 0 = off (RTR only)")
-
-
 class DriveProfile(Tagged):
     pass
 
 
-PROFILES: dict[str, type] = {"native": NativeDrive, "cia402": Cia402Config,
-                             "odrive": EmulatedODrive}
 NATIVE = DriveProfile("native", NativeDrive())
 
 
@@ -97,8 +81,8 @@ def refuse_native_sections(profile: str, sections: DriveSections, prefix: str) -
 class EmulatorConfig(DriveSections):
     bus: BusConfig = option(BusConfig(), doc="CAN bus")
     realtime: RealtimeConfig = option(RealtimeConfig(), doc="scheduling, memory locking")
-    profile: DriveProfile = option(NATIVE, kinds=PROFILES,
-                                   doc="what the drives speak (kind: native, cia402 or odrive) "
+    profile: DriveProfile = option(NATIVE, kinds=KINDS,
+                                   doc=f"what the drives speak (kind: {', '.join(KINDS)}) "
                                        "and that drive's own parameters")
     axes: tuple[EmulatedAxis, ...] = option(
         (), doc="several drives in one process, one entry each (node_id, plant, drive, faults); "
@@ -109,9 +93,11 @@ class EmulatorConfig(DriveSections):
         return config.expand_axes(data, source, INHERITED)
 
     def __post_init__(self) -> None:
-        if self.profile.kind == "odrive" and self.profile.params.plant != PlantParams():
+        # Each drive's plant is the top-level (or its axes: entry's) plant: one that a
+        # profile's own schema carries (the ODrive's) would be silently ignored.
+        if getattr(self.profile.params, "plant", PlantParams()) != PlantParams():
             raise ConfigError("", "profile.plant", "the plant is the top-level plant: section")
-        if self.profile.kind != "native":
+        if not PROFILES[self.profile.kind].native_sections:
             refuse_native_sections(self.profile.kind, self, "")
             for n, a in enumerate(self.axes):
                 refuse_native_sections(self.profile.kind, a, f"axes[{n}].")

@@ -15,10 +15,10 @@ import logging
 import time
 from collections import Counter
 from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING
 
 import can
 
-from drive_emulator.config import EmulatorConfig
 from drive_emulator.faults import Injector
 from drive_emulator.plant_clock import PlantClock
 from sarcd.frames.native import FrameError, Protocol
@@ -26,6 +26,9 @@ from sarcd.frames.states import DriveFault, DriveState
 from sarcd.host.rt import freeze_heap
 from sarcd.plant.encoder import wrap_int32
 from sarcd.plant.plant import Plant
+
+if TYPE_CHECKING:
+    from drive_emulator.config import EmulatorConfig
 
 log = logging.getLogger("drive-emulator")
 

@@ -20,18 +20,22 @@ import queue
 import threading
 import time
 from collections import Counter
-from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING, Any
 
 import can
 
 from drive_emulator.odrive_state import CONTROLLER_PERIOD, ODriveParams, ODriveState
 from drive_emulator.plant_clock import PlantClock
 from sarcd.frames.odrive import odrive_protocol
+from sarcd.host.bus import open_bus
 from sarcd.plant.encoder import position_from_counts
 from sarcd.plant.plant import Plant, PlantParams
 from sarcd.schema import option
+
+if TYPE_CHECKING:
+    from drive_emulator.config import EmulatorConfig
 
 log = logging.getLogger("drive-emulator.odrive")
 
@@ -244,23 +248,42 @@ class ODriveAxis:
                 break
 
 
-@contextmanager
-def serving(open_bus: Callable[[], can.BusABC], nodes: Sequence[int],
-            cfg: ODriveConfig) -> Iterator[dict[int, ODriveAxis]]:
-    """Several axes, one thread and one bus connection each (``drive-emulator --profile odrive
-    --nodes N``), served until the block exits; the buses are shut down after."""
-    buses = [open_bus() for _ in nodes]
-    axes = {n: ODriveAxis(b, n, cfg) for n, b in zip(nodes, buses, strict=True)}
-    stop = threading.Event()
-    threads = [threading.Thread(target=a.run, args=(stop.is_set,), name=f"odrive-{n}",
-                                daemon=True) for n, a in axes.items()]
+@dataclass(frozen=True)
+class EmulatedODrive(ODriveConfig):
+    """The emulator's ``profile: {kind: odrive}``: an ODrive axis whose plant is the top-level
+    ``plant:``."""
+
+    encoder_ms: float = option(1.0, unit="ms", ge=0.0, le=60_000.0,
+                               doc="axis.config.can.encoder_msg_rate_ms, sarcd's odrive link "
+                                   "default; 0 = off (RTR only)")
+
+
+def run_axes(axes: Sequence[ODriveAxis], should_stop: Callable[[], bool]) -> None:
+    """Serve ``axes``, one thread each (an ODrive has a CAN controller per board), until
+    ``should_stop()``."""
+    threads = [threading.Thread(target=a.run, args=(should_stop,), name=f"odrive-{a.node_id}",
+                                daemon=True) for a in axes]
     for th in threads:
         th.start()
+    for th in threads:
+        th.join()
+
+
+def emulate(bus: can.BusABC, params: ODriveConfig, drives: Sequence[EmulatorConfig],
+            should_stop: Callable[[], bool],
+            clock: Callable[[], float] = time.monotonic) -> dict[str, dict[str, Any]]:
+    """``drive-emulator --profile odrive``: ``drives`` (one single-drive config each, its node
+    id and plant), the first on ``bus``, each other on a connection of its own, served until
+    ``should_stop()``; what each did, by node."""
+    buses = [bus]
     try:
-        yield axes
+        buses += [open_bus(d.bus) for d in drives[1:]]
+        axes = [ODriveAxis(b, d.bus.node_id, replace(params, plant=d.plant), clock)
+                for b, d in zip(buses, drives, strict=True)]
+        run_axes(axes, should_stop)
     finally:
-        stop.set()
-        for th in threads:
-            th.join(timeout=5)
-        for b in buses:
+        for b in buses[1:]:
             b.shutdown()
+    return {str(a.node_id): {"frames": dict(a.counts), "state": a.axis.state,
+                             "errors": a.axis.active_errors | a.axis.disarm_reason}
+            for a in axes}

@@ -3,14 +3,15 @@ on a clock the test sets (``clocked``)."""
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+import threading
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import replace
 
 import can
 import pytest
 
-from drive_emulator.odrive import ODriveAxis, ODriveConfig, serving
+from drive_emulator.odrive import ODriveAxis, ODriveConfig, run_axes
 from drive_emulator.odrive_state import CLOSED_LOOP_CONTROL
 from sarcd.frames.odrive import odrive_protocol
 from tests.harness import new_channel
@@ -25,6 +26,27 @@ def odrive_config(**kw: object) -> ODriveConfig:
     axis_fields = {k: v for k, v in kw.items() if hasattr(cfg.axis, k)}
     top = {k: v for k, v in kw.items() if k not in axis_fields}
     return replace(cfg, axis=replace(cfg.axis, **axis_fields), **top)
+
+
+@contextmanager
+def serving(open_bus: Callable[[], can.BusABC], nodes: Sequence[int],
+            cfg: ODriveConfig) -> Iterator[dict[int, ODriveAxis]]:
+    """Several axes, each on a bus of its own, served by the emulator's ``run_axes`` (its
+    ``--profile odrive`` loop) in a thread until the block exits; the buses are shut down
+    after."""
+    buses = [open_bus() for _ in nodes]
+    axes = {n: ODriveAxis(b, n, cfg) for n, b in zip(nodes, buses, strict=True)}
+    stop = threading.Event()
+    th = threading.Thread(target=run_axes, args=(list(axes.values()), stop.is_set),
+                          daemon=True)
+    th.start()
+    try:
+        yield axes
+    finally:
+        stop.set()
+        th.join(timeout=5)
+        for b in buses:
+            b.shutdown()
 
 
 @contextmanager

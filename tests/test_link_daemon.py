@@ -18,7 +18,7 @@ import can
 import pytest
 
 from drive_emulator.cia402 import Cia402Config, Cia402Drive, serve
-from drive_emulator.odrive import ODriveConfig, serving
+from drive_emulator.odrive import ODriveConfig
 from drive_emulator.odrive_state import DRV_FAULT
 from sarcd.daemon import Daemon, DaemonConfig
 from sarcd.frames.odrive import odrive_protocol
@@ -38,6 +38,7 @@ from tests.harness import (
     settled_rms,
     tracking_judged,
 )
+from tests.odrive_harness import serving
 
 RATE, DURATION = 500.0, 4.0
 NODE = {"cia402": 2, "odrive": 3}

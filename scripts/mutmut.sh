@@ -7,7 +7,8 @@
 # the restart interlock's record and lock; the ODrive link's cycle and bring-up, the cia402
 # link's cycle; the emulated CiA 402 drive's power state machine; the frame codecs; the
 # reference trajectories; the emulator's fault injections; the configuration schema and loaders;
-# the emulated ODrive's frames; the emulated CiA 402 drive's NMT, SDO hooks, PDOs and timers.
+# the emulated ODrive's frames; the emulated CiA 402 drive's NMT, SDO hooks, PDOs and timers;
+# sarcdump's decoding in each profile's ID scheme.
 # Judged by the deterministic tests only (simulated-time rig, law, scheduler, drive node, axis
 # logic, unit decoding; the filter over loopback in-process). Prints the
 # score and every surviving mutant with its diff ("not checked": not run yet). Not in CI: on this
@@ -87,6 +88,8 @@ SELECTION=(
   'drive_emulator.odrive.*'
   # the emulated CiA 402 drive: NMT, the SDO hooks, PDOs, EMCY and its timers
   'drive_emulator.cia402.*'
+  # sarcdump's decoding in each profile's ID scheme
+  'sarcd.frames.cia402.*' 'sarcd.inspect.decode.*' 'sarcd.inspect.profiles.*'
 )
 report_only=0
 if [ "${1:-}" = --report ]; then report_only=1; shift; fi

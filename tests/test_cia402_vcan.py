@@ -11,12 +11,14 @@ without), on a loop that never overruns; the guest's does (see the bound below).
 
 from __future__ import annotations
 
+import json
 import shutil
 from pathlib import Path
 
 import cantools
 import pytest
 
+from sarcd.cli import dump
 from sarcd.inspect.candump import parse_line
 from sarcd.rehearsal import rig
 from sarcd.results.record import read_csv
@@ -30,7 +32,8 @@ DBC = cantools.database.load_file(str(ROOT / "dbc" / "cia402.dbc"))
 @pytest.mark.vcan
 @pytest.mark.skipif(not rig.have_vcan(), reason="no SocketCAN vcan0 here; runs in the vcan guest")
 @pytest.mark.skipif(shutil.which("candump") is None, reason="needs can-utils")
-def test_sarcd_over_cia402_on_vcan0_shows_sync_and_pdos_on_their_cob_ids(tmp_path: Path) -> None:
+def test_sarcd_over_cia402_on_vcan0_shows_sync_and_pdos_on_their_cob_ids(
+        tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     r = scenario("converge_cia402", "vcan", tmp_path)
     s = r["summary"]
     assert r["sarcd_rc"] == 0 and s["faults"] == {} and s["state"] == "Stopped", s
@@ -64,3 +67,10 @@ def test_sarcd_over_cia402_on_vcan0_shows_sync_and_pdos_on_their_cob_ids(tmp_pat
     assert rpdo1[-2]["TargetTorque"] == 0
     nmt = [bytes(f.data) for f in frames if f.arbitration_id == 0x000]
     assert nmt[-1] == bytes([0x80, 1])
+    # sarcdump reads can-utils' capture whole in CANopen's ID scheme, sarcd's telemetry too.
+    assert dump.main([r["candump_log"], "--profile", "cia402", "--json", "--quiet",
+                      "--stats"]) == 0
+    report = json.loads(capsys.readouterr().out)["stats"]
+    assert report["frames"] == len(frames) and report["errors"] == {}, report["errors"]
+    assert report["messages"]["SYNC[None]"]["count"] == syncs
+    assert report["messages"]["ControllerStatus[1]"]["count"] > 0

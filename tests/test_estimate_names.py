@@ -12,8 +12,8 @@ import pytest
 
 from sarcd.control import ESTIMATES, LAWS
 from sarcd.control.base import Reference
-from sarcd.daemon.telemetry import STATUS, TelemetrySender
-from sarcd.frames.native import Protocol
+from sarcd.daemon.telemetry import TelemetrySender
+from sarcd.frames.native import STATUS, Protocol
 from sarcd.link.native import NativeLink
 from sarcd.rehearsal import sim
 from sarcd.results.record import COLUMNS, Recorder, row, write_csv

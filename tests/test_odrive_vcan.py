@@ -11,6 +11,7 @@ that there (tests/twoproc.py converge_profile).
 
 from __future__ import annotations
 
+import json
 import shutil
 import subprocess
 import sys
@@ -19,6 +20,7 @@ from pathlib import Path
 
 import pytest
 
+from sarcd.cli import dump
 from sarcd.frames.odrive import DBC_PATH, odrive_protocol
 from sarcd.inspect.candump import parse_line
 from sarcd.rehearsal import rig
@@ -31,8 +33,8 @@ from tests.test_link_twoproc import VCAN_RATE, scenario
 @pytest.mark.skipif(not rig.have_vcan(), reason="no SocketCAN vcan0 here (the vcan guest has)")
 @pytest.mark.skipif(shutil.which("candump") is None, reason="needs can-utils")
 @pytest.mark.parametrize("sampling", ["streamed", "rtr"])
-def test_sarcd_over_odrive_on_vcan_and_its_candump_capture_decodes(sampling: str,
-                                                                   tmp_path: Path) -> None:
+def test_sarcd_over_odrive_on_vcan_and_its_candump_capture_decodes(
+        sampling: str, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     r = scenario("converge_odrive" + ("_rtr" if sampling == "rtr" else ""), "vcan", tmp_path)
     s = r["summary"]
     assert r["sarcd_rc"] == 0 and s["faults"] == {} and s["state"] == "Stopped", s
@@ -83,3 +85,10 @@ def test_sarcd_over_odrive_on_vcan_and_its_candump_capture_decodes(sampling: str
     assert "Input_Torque: 0.0" in torques[-1], torques[-1]
     states = [ln for ln in decoded if "Set_Axis_State(" in ln]
     assert "Axis_Requested_State: IDLE" in states[-1], states[-1]
+    # sarcdump reads the whole capture in ODrive's ID scheme: requests, sarcd's telemetry.
+    assert dump.main([str(log), "--profile", "odrive", "--json", "--quiet", "--stats"]) == 0
+    report = json.loads(capsys.readouterr().out)["stats"]
+    lines = [ln for ln in log.read_text().splitlines() if ln.strip()]
+    assert report["frames"] == len(lines) and report["errors"] == {}, report["errors"]
+    assert report["messages"]["Set_Input_Torque[1]"]["count"] == names["Set_Input_Torque"]
+    assert report["messages"]["ControllerTelemetry[1]"]["count"] > 0

@@ -1,9 +1,11 @@
-"""sarcdump: candump-style inspection of sarcd traffic, decoded with the project's DBC.
+"""sarcdump: candump-style inspection of sarcd traffic, decoded with the DBCs under dbc/.
 
 SOURCE is a live bus channel (vcan0, can0, ...) or a recorded log: candump -L text (.log), or
 any format python-can reads (.asc, .blf, .trc, ...). Each frame prints as candump -L prints it,
-then the decoded message: name, node, signals with units and value-table names. Unknown IDs and
-frames that do not match the DBC are shown with the reason, never dropped."""
+then the decoded message: name, node, signals with units and value-table names, in the drive
+profile's own ID scheme (--profile: sarcd's native frames, CiA 402 over CANopen, ODrive CAN
+Simple). Unknown IDs and frames that do not match the DBC are shown with the reason, never
+dropped."""
 
 from __future__ import annotations
 
@@ -34,11 +36,11 @@ from sarcd.cli.common import (
 )
 from sarcd.daemon import DaemonConfig
 from sarcd.daemon.settings import axes_of
-from sarcd.frames.native import DEFAULT_DBC, Protocol
 from sarcd.host.bus import BusOpenError, open_bus
 from sarcd.inspect.busstats import TrafficStats
 from sarcd.inspect.candump import LogFormatError, format_line, read_log
-from sarcd.inspect.decode import Decoded, decode
+from sarcd.inspect.decode import Decoded, Decoder, NativeDecoder
+from sarcd.inspect.profiles import DECODERS
 from sarcd.schema import ConfigError
 
 if TYPE_CHECKING:
@@ -53,9 +55,15 @@ BITRATES = (10_000, 1_000_000)
 
 def parser() -> Parser:
     p = Parser("sarcdump", __doc__.strip(), epilog="""filters (--filter, repeatable, any may match):
-  NAME      a DBC message name, e.g. DriveFeedback
+  NAME      a message name of the profile's DBC, e.g. DriveFeedback, TPDO1, Heartbeat
   0xID      a frame ID, e.g. 0x121
   node=N    every message of axis node N
+
+profiles (--profile; default: the --config's link.kind, else native):
+  native    sarcd's own frames (dbc/sarcd.dbc, function | 4-bit node)
+  cia402    CANopen COB-IDs, function code + 7-bit node (dbc/cia402.dbc, node 1's frames)
+  odrive    ODrive CAN Simple, node << 5 | command (dbc/odrive-cansimple.dbc)
+  --top and --plot from a log read sarcd's native frames only.
 
 examples:
   sarcdump vcan0
@@ -64,11 +72,14 @@ examples:
   sarcdump session.log --stats --bitrate 1000000
   sarcdump session.log --plot figures/     (or a sarcd --record CSV)
   sarcdump vcan0 --top                     (live table; q quits)
+  sarcdump vcan0 --profile cia402 --filter node=3
   sarcdump session.log --top --json --replay-speed 0""")
     p.add_argument("source", help="bus channel (live) or log file")
     p.add_argument("--interface", default="socketcan",
                    help="python-can interface for a live channel (default socketcan)")
-    p.add_argument("--dbc", default=str(DEFAULT_DBC), help="DBC file (default: the project's)")
+    p.add_argument("--profile", choices=tuple(DECODERS),
+                   help="the drives' protocol: the ID scheme to decode with (see below)")
+    p.add_argument("--dbc", help="DBC file (default: the profile's, under dbc/)")
     p.add_argument("--filter", action="append", default=[], metavar="F",
                    help="show only matching frames (see below)")
     p.add_argument("--json", action="store_true", help="one JSON object per frame on stdout")
@@ -116,7 +127,7 @@ def missing_file(source: str) -> bool:
 
 
 class Filter:
-    def __init__(self, specs: list[str], proto: Protocol) -> None:
+    def __init__(self, specs: list[str], decoder: Decoder) -> None:
         self.names: set[str] = set()
         self.ids: set[int] = set()
         self.nodes: set[int] = set()
@@ -126,11 +137,11 @@ class Filter:
             elif spec.lower().startswith("0x"):
                 self.ids.add(self._int(spec, spec, 16, "0xID: a hexadecimal frame ID, e.g. "
                                                        "0x121"))
-            elif spec in proto.messages:
+            elif spec in decoder.messages:
                 self.names.add(spec)
             else:
                 raise ValueError(f"--filter {spec!r}: not a message name "
-                                 f"({', '.join(proto.messages)}), 0xID or node=N")
+                                 f"({', '.join(decoder.messages)}), 0xID or node=N")
         self.all = not specs
 
     @staticmethod
@@ -222,6 +233,15 @@ def plot(args: Any, decoded: list[Decoded], cfg: DaemonConfig) -> list[Path]:
     return plots.render_axes(recs, args.plot, labels)
 
 
+def profile_of(flag: str | None, cfg: DaemonConfig | None) -> str:
+    """--profile, or the session's config's link profile; the two must agree."""
+    if cfg is None:
+        return flag or "native"
+    if flag is not None and flag != cfg.link.kind:
+        raise ValueError(f"--profile {flag}, but the --config's link.kind is {cfg.link.kind}")
+    return cfg.link.kind
+
+
 # What reading SOURCE can raise: a corrupt log or a bus that would not open, in words that
 # name it already, or the system's error, which needs SOURCE beside it.
 SOURCE_ERRORS = (LogFormatError, BusOpenError, OSError, can.CanError)
@@ -243,9 +263,10 @@ def main(argv: list[str] | None = None) -> int:
         log.error("--plot: %s", why)
         return EXIT_USAGE
     try:
-        proto = Protocol(args.dbc)
-        filt = Filter(args.filter, proto)
         cfg = config.load(DaemonConfig, args.config) if args.config else DaemonConfig()
+        kind = profile_of(args.profile, cfg if args.config else None)
+        decoder = DECODERS[kind](args.dbc or DECODERS[kind].DEFAULT_DBC)
+        filt = Filter(args.filter, decoder)
     except (OSError, ValueError, ConfigError) as exc:
         log.error("%s", exc)
         return EXIT_USAGE
@@ -264,9 +285,16 @@ def main(argv: list[str] | None = None) -> int:
         written = plot(args, [], cfg)
         log.info("wrote %d figures to %s", len(written), args.plot)
         return EXIT_OK
-    if args.top:
+    native = decoder.proto if isinstance(decoder, NativeDecoder) else None
+    if (args.top or args.plot) and native is None:
+        # Both read sarcd's own frames: DriveStatus and ControllerStatus for the table, the
+        # counter echo that pairs a command with its feedback for the figures.
+        log.error("%s reads sarcd's native frames; with --profile %s, use --stats, or --plot "
+                  "on the sarcd --record CSV", "--top" if args.top else "--plot", kind)
+        return EXIT_USAGE
+    if args.top and native is not None:
         try:
-            top.run(read_log(args.source) if is_file else live(args, idle=True), proto, filt,
+            top.run(read_log(args.source) if is_file else live(args, idle=True), native, filt,
                     args, replay=is_file)
         except SOURCE_ERRORS as exc:
             return source_failed(exc, args.source)
@@ -277,7 +305,7 @@ def main(argv: list[str] | None = None) -> int:
     n = 0
     try:
         for msg in read_log(args.source) if is_file else live(args):
-            d = decode(proto, msg)
+            d = decoder(msg)
             if not filt(d):
                 continue
             line = format_line(msg, msg.channel if isinstance(msg.channel, str) else None)

@@ -13,11 +13,9 @@ from collections.abc import Callable, Mapping, Sequence
 
 import can
 
-from sarcd.frames.native import MessageCodec, Protocol
+from sarcd.frames.native import STATUS, TELEMETRY, MessageCodec, Protocol
 from sarcd.link.base import FrameSpec
 
-MESSAGES = ("ControllerTelemetry", "ControllerEffort")
-STATUS = "ControllerStatus"  # the native link's heartbeat; ours in the other profiles
 Warn = Callable[..., None]
 
 
@@ -69,7 +67,7 @@ def telemetry_frames(proto: Protocol, nodes: Sequence[int], status_rate_hz: floa
                      with_status: bool = False) -> list[FrameSpec]:
     """Both frames of every axis at the status rate (ControllerStatus too ``with_status``), for
     the bus-load check. Sent, not received: they stay out of the receive filters."""
-    names = (STATUS, *MESSAGES) if with_status else MESSAGES
+    names = (STATUS, *TELEMETRY) if with_status else TELEMETRY
     return [FrameSpec(proto[name].frame_id(n), proto[name].length, rate_hz=status_rate_hz,
                       rx=False) for n in nodes for name in names]
 
@@ -93,7 +91,7 @@ class TelemetrySender:
                  proto: Protocol | None = None, with_status: bool = False) -> None:
         self.bus, self.send_timeout, self.warn = bus, send_timeout, warn
         proto = proto or Protocol()
-        self._codec = {name: proto[name] for name in MESSAGES}
+        self._codec = {name: proto[name] for name in TELEMETRY}
         self._status = proto[STATUS] if with_status else None
         if self._status is not None:
             self._status.encode(clipped(self._status, {}))

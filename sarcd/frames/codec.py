@@ -30,7 +30,7 @@ class FrameError(ValueError):
     """A frame that cannot be used; ``kind`` names the counter it belongs in."""
 
     def __init__(self, kind: str, detail: str) -> None:
-        self.kind = kind
+        self.kind, self.detail = kind, detail
         super().__init__(f"{kind}: {detail}")
 
 

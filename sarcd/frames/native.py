@@ -14,13 +14,18 @@ from pathlib import Path
 
 from sarcd.frames.codec import DBC_DIR, FrameError, MessageLayout, SignalCodec, read_dbc
 
-__all__ = ["DEFAULT_DBC", "MAX_NODE", "NODE_MASK", "FrameError", "MessageCodec", "Protocol",
-           "SignalCodec", "native_protocol"]
+__all__ = ["DEFAULT_DBC", "MAX_NODE", "NODE_MASK", "STATUS", "TELEMETRY", "FrameError",
+           "MessageCodec", "Protocol", "SignalCodec", "native_protocol"]
 
 DEFAULT_DBC = DBC_DIR / "sarcd.dbc"
 NODE_BITS = 4
 NODE_MASK = (1 << NODE_BITS) - 1
 MAX_NODE = NODE_MASK
+
+# The controller's frames, which sarcd sends in every drive profile (sarcd.daemon.telemetry),
+# so that a CANopen or ODrive bus carries them too (sarcdump decodes them there).
+TELEMETRY = ("ControllerTelemetry", "ControllerEffort")
+STATUS = "ControllerStatus"  # the native link's heartbeat; the daemon's in the other profiles
 
 
 class MessageCodec(MessageLayout):

@@ -64,15 +64,20 @@ class ODriveProtocol:
         """(node, cmd) of a frame ID."""
         return arbitration_id >> CMD_BITS, arbitration_id & CMD_MASK
 
-    def decode_frame(self, arbitration_id: int, data: bytes | bytearray,
-                     is_remote: bool = False) -> tuple[str, int, dict[str, float] | None]:
-        """(message, node, values) of a frame, for inspection (sarcdump); values is None for a
-        request (an RTR frame). Unknown command IDs and wrong lengths raise FrameError."""
+    def identify(self, arbitration_id: int) -> tuple[Message, int]:
+        """The message and node of a frame ID; FrameError("unknown_id") if not in the DBC."""
         node, cmd = self.split(arbitration_id)
         m = self.by_cmd.get(cmd)
         if m is None or arbitration_id > 0x7FF:
             raise FrameError("unknown_id", f"0x{arbitration_id:X} is not in "
                                                  f"{self.dbc_path.name}")
+        return m, node
+
+    def decode_frame(self, arbitration_id: int, data: bytes | bytearray,
+                     is_remote: bool = False) -> tuple[str, int, dict[str, float] | None]:
+        """(message, node, values) of a frame; values is None for a request (an RTR frame).
+        Unknown command IDs and wrong lengths raise FrameError."""
+        m, node = self.identify(arbitration_id)
         return m.name, node, None if is_remote else m.decode(data)
 
     def choice(self, message: str, signal: str, value: int) -> str:

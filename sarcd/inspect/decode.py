@@ -1,17 +1,23 @@
 """A frame explained with the DBC: message, node, signals with units and value-table names.
 
 Frames the DBC does not know, or whose length or values do not match it, are described as such
-(with the reason) rather than dropped, so that an inspection shows everything on the wire.
+(with the reason) rather than dropped, so that an inspection shows everything on the wire. Each
+drive profile's ID scheme is its own decoder (``sarcd.inspect.profiles``); this is the
+``Decoded`` they all give, and the native one.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from pathlib import Path
+from typing import Any, ClassVar
+from typing import Protocol as Interface
 
 import can
 
-from sarcd.frames.native import FrameError, Protocol
+from sarcd.frames.codec import FrameError, MessageLayout
+from sarcd.frames.native import DEFAULT_DBC, Protocol
 
 
 @dataclass
@@ -26,9 +32,12 @@ class Decoded:
     detail: str = ""
 
     def text(self) -> str:
+        where = f"{self.name} node {self.node}" if self.node is not None else f"{self.name}"
         if self.error is not None:
-            prefix = f"{self.name} node {self.node}: " if self.name else ""
+            prefix = f"{where}: " if self.name else ""
             return f"{prefix}<{self.error}> {self.detail}"
+        if self.msg.is_remote_frame:
+            return f"{where}: request (remote frame, dlc {self.msg.dlc})"
         sigs = []
         for k, v in self.values.items():
             s = f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}"
@@ -37,7 +46,7 @@ class Decoded:
             if k in self.labels:
                 s += f" ({self.labels[k]})"
             sigs.append(s)
-        return f"{self.name} node {self.node}: " + " ".join(sigs)
+        return f"{where}: " + " ".join(sigs) if sigs else where  # SYNC carries nothing
 
     def as_json(self, line: str) -> dict[str, Any]:
         m = self.msg
@@ -47,33 +56,74 @@ class Decoded:
             "candump": line, "message": self.name, "node": self.node}
         if self.error is not None:
             out["error"], out["detail"] = self.error, self.detail
+        elif m.is_remote_frame:
+            out["request"] = True
         else:
-            out["signals"] = {k: {"value": v, "unit": self.units.get(k, ""),
+            out["signals"] = {k: {"value": v, "unit": self.units[k],
                                   **({"label": self.labels[k]} if k in self.labels else {})}
                               for k, v in self.values.items()}
         return out
 
 
-def decode(proto: Protocol, msg: can.Message) -> Decoded:
+class Decoder(Interface):
+    """A profile's decoding: its DBC's message names (for ``--filter NAME``) and any frame
+    explained."""
+
+    DEFAULT_DBC: ClassVar[Path]
+    messages: Mapping[str, MessageLayout]
+
+    def __init__(self, dbc_path: str | Path = ...) -> None: ...
+
+    def __call__(self, msg: can.Message) -> Decoded: ...
+
+
+def not_data(msg: can.Message, remote: bool = False) -> Decoded | None:
+    """What a frame no DBC message describes is (an error frame, a remote request where the
+    profile has none, an extended ID: every profile here uses 11-bit IDs), or None."""
     if msg.is_error_frame:
         return Decoded(msg, error="error_frame", detail="CAN error frame")
-    if msg.is_remote_frame:
+    if msg.is_remote_frame and not remote:
         return Decoded(msg, error="remote_frame", detail=f"remote request, dlc {msg.dlc}")
     if msg.is_extended_id:
         return Decoded(msg, error="unknown_id",
                        detail=f"extended ID 0x{msg.arbitration_id:08X} is not in the DBC")
+    return None
+
+
+def explained(msg: can.Message, layout: MessageLayout, node: int | None) -> Decoded:
+    """A frame of ``layout``'s message decoded: values with their units and value-table
+    names, or the reason it does not fit (wrong_length, out_of_range)."""
+    try:
+        values = layout.decode(bytes(msg.data))
+    except FrameError as exc:
+        return Decoded(msg, name=layout.name, node=node, error=exc.kind,
+                       detail=exc.detail)
+    labels = {}
+    for s in layout.signals:
+        if s.choices and int(values[s.name]) in s.choices:
+            labels[s.name] = s.choices[int(values[s.name])]
+    return Decoded(msg, layout.name, node, values, {s.name: s.unit for s in layout.signals},
+                   labels)
+
+
+def decode(proto: Protocol, msg: can.Message) -> Decoded:
+    """A frame in sarcd's native ID scheme (function | 4-bit node)."""
+    bad = not_data(msg)
+    if bad is not None:
+        return bad
     try:
         codec, node = proto.identify(msg.arbitration_id)
     except FrameError as exc:
-        return Decoded(msg, error=exc.kind, detail=str(exc).split(": ", 1)[1])
-    try:
-        values = codec.decode(bytes(msg.data))
-    except FrameError as exc:
-        return Decoded(msg, name=codec.name, node=node, error=exc.kind,
-                       detail=str(exc).split(": ", 1)[1])
-    labels = {}
-    for s in codec.signals:
-        if s.choices and int(values[s.name]) in s.choices:
-            labels[s.name] = s.choices[int(values[s.name])]
-    return Decoded(msg, codec.name, node, values, {s.name: s.unit for s in codec.signals},
-                   labels)
+        return Decoded(msg, error=exc.kind, detail=exc.detail)
+    return explained(msg, codec, node)
+
+
+class NativeDecoder:
+    DEFAULT_DBC = DEFAULT_DBC
+
+    def __init__(self, dbc_path: str | Path = DEFAULT_DBC) -> None:
+        self.proto = Protocol(dbc_path)
+        self.messages = self.proto.messages
+
+    def __call__(self, msg: can.Message) -> Decoded:
+        return decode(self.proto, msg)

@@ -122,10 +122,25 @@ def test_cia402_frames_the_dbc_does_not_hold_or_that_do_not_fit() -> None:
     dec = Cia402Decoder()
     tpdo3 = dec(frame(0x381, bytes(6)))
     assert tpdo3.error == "unknown_id" and "TPDO3 of node 1" in tpdo3.detail
-    # The exact reasons: a function of some node's, a node-0 ID (TIME), no function at all.
-    assert [dec(frame(i, b"\x05")).detail for i in (0x285 | 0x100, 0x100, 0x785)] == [
-        "0x385 (TPDO3 of node 5) is not in cia402.dbc", "0x100 is not in cia402.dbc",
-        "0x785 is not in cia402.dbc"]
+    # The exact reasons: a function of some node's, a broadcast one (TIME), no function at
+    # all (a node's in the NMT or TIME code: both are node 0's only).
+    ids = (0x285 | 0x100, 0x100, 0x785, 0x07F, 0x101, 0x180)
+    assert [dec(frame(i, b"\x05")).detail for i in ids] == [
+        "0x385 (TPDO3 of node 5) is not in cia402.dbc", "0x100 (TIME) is not in cia402.dbc",
+        "0x785 is not in cia402.dbc", "0x07F is not in cia402.dbc",
+        "0x101 is not in cia402.dbc", "0x180 is not in cia402.dbc"]
+    # A SYNC producer with a counter (0x1019) sends one byte; node guarding's request is a
+    # remote frame at the node's heartbeat COB-ID.
+    m = frame(0x080, b"\x07")
+    sync = dec(m)
+    assert (sync.error, sync.name, sync.node, sync.values) == (None, "SYNC", None,
+                                                               {"SyncCounter": 7})
+    assert sync.text() == "SYNC: SyncCounter=7" and sync.msg is m
+    assert sync.as_json("")["signals"] == {"SyncCounter": {"value": 7, "unit": ""}}
+    assert dec(frame(0x080, b"\x07\x00")).error == "wrong_length"
+    guard = dec(frame(0x705, is_remote_frame=True, dlc=1))
+    assert guard.text() == "Heartbeat node 5: request (remote frame, dlc 1)"
+    assert dec(frame(0x700, is_remote_frame=True, dlc=1)).error == "remote_frame"
     assert dec(frame(0x705, b"\x85")).error == "out_of_range"  # a guarding reply's toggle bit
     assert dec(frame(0x000, b"\x01\x80")).error == "out_of_range"  # node 128
     short = dec(frame(0x185, b"\x37\x12\x00"))
@@ -164,6 +179,37 @@ def test_odrive_frames_decode_as_odrives_dbc_reads_them() -> None:
     assert req.as_json("")["request"] is True
     assert dec(frame(4 << 5 | 0x1F, bytes(8))).error == "unknown_id"
     assert dec(frame(4 << 5 | 0x09, bytes(4))).error == "wrong_length"
+
+
+def test_sarcds_own_frames_are_taken_from_the_sessions_axes_only_when_it_names_them() -> None:
+    """0x721 with 8 bytes: an ODrive of node 57's heartbeat, or sarcd's ControllerTelemetry
+    of axis 1. Without axes to go by it is taken for sarcd's; with --config's, by them."""
+    hb = OUR_ODRIVE_DBC.get_message_by_name("Heartbeat").encode(
+        {"Axis_Error": 0, "Axis_State": 8, "Procedure_Result": 0, "Trajectory_Done_Flag": 0})
+    m = frame(57 << odrive.CMD_BITS | 0x01, hb)
+    assert m.arbitration_id == 0x721
+    assert (ODriveDecoder()(m).name, ODriveDecoder()(m).node) == ("ControllerTelemetry", 1)
+    assert (ODriveDecoder(own_nodes=[1])(m).name, ODriveDecoder(own_nodes=[1])(m).node) == (
+        "ControllerTelemetry", 1)
+    theirs = ODriveDecoder(own_nodes=[3])(m)
+    assert (theirs.name, theirs.node, theirs.labels["Axis_State"]) == (
+        "Heartbeat", 57, "CLOSED_LOOP_CONTROL")
+    status = frame(0x713, bytes([2, 0, 0, 0, 0, 0, 0, 0]))  # axis 3's ControllerStatus
+    assert Cia402Decoder(own_nodes=[3])(status).name == "ControllerStatus"
+    # Not axis 1's: node 19's heartbeat, which has 1 byte.
+    assert Cia402Decoder(own_nodes=[1])(status).error == "wrong_length"
+
+
+def test_an_odrive_dbc_without_the_error_table_is_a_usage_error(tmp_path: Path,
+                                                                 capsys) -> None:
+    text = odrive.DBC_PATH.read_text()
+    bare = tmp_path / "bare.dbc"
+    bare.write_text("\n".join(ln for ln in text.splitlines()
+                              if not ln.startswith("VAL_ ") or " Axis_Error " not in ln))
+    with pytest.raises(ValueError, match=r"no ODrive\.Error value table on Heartbeat\.Axis_Error"):
+        ODriveDecoder(bare)
+    assert dump.main(["x.log", "--profile", "odrive", "--dbc", str(bare)]) == 2
+    assert "no ODrive.Error value table" in capsys.readouterr().err
 
 
 def record(profile: str, path: Path) -> list[can.Message]:
@@ -250,8 +296,11 @@ def test_filters_and_stats_in_a_profile(session, capsys) -> None:
 def test_options_that_read_native_frames_are_refused_in_a_profile(session, tmp_path: Path,
                                                                    capsys) -> None:
     profile, path, _ = session
-    assert dump.main([str(path), "--profile", profile, "--top"]) == 2
-    assert dump.main([str(path), "--profile", profile, "--plot", str(tmp_path / "fig")]) == 2
+    capsys.readouterr()
+    for flag, *rest in (("--top",), ("--plot", str(tmp_path / "fig"))):
+        assert dump.main([str(path), "--profile", profile, flag, *rest]) == 2
+        assert (f"{flag} reads sarcd's native frames; with --profile {profile}, use --stats"
+                in capsys.readouterr().err)
     assert not (tmp_path / "fig").exists()
     other = "odrive" if profile == "cia402" else "cia402"
     cfg = tmp_path / "sarcd.yaml"

@@ -64,7 +64,11 @@ def test_a_trip_keeps_the_interlock_and_the_next_start_touches_no_drive(tmp_path
     assert rc == 1 and all(off(c) for c in from_last_sync(frames))
     record = json.loads(latch.read_text())
     assert record["state"] == "fault" and record["fault"] == "DriveFault"
-    assert record["node"] == 1 and record["detail"] == "feedback carries the drive's fault bit"
+    # The drive's trip reaches sarcd by whichever frame it reads first: the next feedback's
+    # fault bit, or the periodic DriveStatus (code 2, OverCurrent) when that goes out between
+    # the trip and the next Sync (one run in the full suite, 2026-12-25).
+    assert record["node"] == 1 and record["detail"] in (
+        "feedback carries the drive's fault bit", "drive reports fault code 2")
     assert record["pid"] == os.getpid() and record["channel"].startswith("sarcd-test")
     assert record["host"] == socket.gethostname()
     assert abs(datetime.strptime(record["time"], "%Y-%m-%dT%H:%M:%S%z").timestamp()

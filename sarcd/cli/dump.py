@@ -63,7 +63,9 @@ profiles (--profile; default: the --config's link.kind, else native):
   native    sarcd's own frames (dbc/sarcd.dbc, function | 4-bit node)
   cia402    CANopen COB-IDs, function code + 7-bit node (dbc/cia402.dbc, node 1's frames)
   odrive    ODrive CAN Simple, node << 5 | command (dbc/odrive-cansimple.dbc)
-  --top and --plot from a log read sarcd's native frames only.
+  In every profile sarcd's own ControllerStatus/Telemetry/Effort are decoded as sarcd's
+  (with --config, on its axes' nodes only). --top, and --plot from a log, read sarcd's
+  native frames only.
 
 examples:
   sarcdump vcan0
@@ -96,8 +98,10 @@ examples:
                    "(from a log, or from a sarcd --record CSV as SOURCE); a log of several "
                    "nodes: each node's in DIR/nodeN/ and DIR/axes.png, one row per node "
                    "(--filter node=N for one)")
-    p.add_argument("--config", metavar="FILE", help="sarcd.yaml of the session, for --plot "
-                   "(rate; each axis's trajectory and encoder); default: the shipped defaults")
+    p.add_argument("--config", metavar="FILE", help="sarcd.yaml of the session: its link "
+                   "profile (--profile's default), its axes' nodes (where sarcd's own frames "
+                   "come from), and for --plot its rate and each axis's trajectory and "
+                   "encoder; default: the shipped defaults")
     top = p.add_argument_group("live view (--top)")
     top.add_argument("--top", action="store_true", help="a table of every node on the bus "
                      "(state, faults, rates, loop health, tracking, estimates), refreshed; "
@@ -265,7 +269,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg = config.load(DaemonConfig, args.config) if args.config else DaemonConfig()
         kind = profile_of(args.profile, cfg if args.config else None)
-        decoder = DECODERS[kind](args.dbc or DECODERS[kind].DEFAULT_DBC)
+        nodes = [a.node_id for a in axes_of(cfg)] if args.config else None
+        decoder = DECODERS[kind](args.dbc or DECODERS[kind].DEFAULT_DBC, own_nodes=nodes)
         filt = Filter(args.filter, decoder)
     except (OSError, ValueError, ConfigError) as exc:
         log.error("%s", exc)

@@ -18,11 +18,14 @@ NODE_BITS = 7
 NODE_MASK = (1 << NODE_BITS) - 1
 TEMPLATE_NODE = 1
 
-# CiA 301's function codes, to name a frame the DBC does not describe.
-FUNCTIONS = {0x000: "NMT", 0x080: "EMCY", 0x100: "TIME", 0x180: "TPDO1", 0x200: "RPDO1",
-             0x280: "TPDO2", 0x300: "RPDO2", 0x380: "TPDO3", 0x400: "RPDO3", 0x480: "TPDO4",
-             0x500: "RPDO4", 0x580: "SDO response", 0x600: "SDO request",
-             0x700: "heartbeat"}
+# CiA 301's function codes, to name a frame the DBC does not describe: a node's, and the
+# broadcast ones (node id 0).
+NODE_FUNCTIONS = {0x080: "EMCY", 0x180: "TPDO1", 0x200: "RPDO1", 0x280: "TPDO2",
+                  0x300: "RPDO2", 0x380: "TPDO3", 0x400: "RPDO3", 0x480: "TPDO4",
+                  0x500: "RPDO4", 0x580: "SDO response", 0x600: "SDO request",
+                  0x700: "heartbeat"}
+BROADCAST = {0x000: "NMT", 0x080: "SYNC", 0x100: "TIME"}
+HEARTBEAT = 0x700  # also node guarding's: the master's remote request, the node's reply
 
 
 class Cia402Protocol:
@@ -49,8 +52,12 @@ class Cia402Protocol:
         layout = self.by_function.get(function)
         if layout is not None and node:
             return layout, node
-        what = FUNCTIONS.get(function) if node else None  # node 0's: NMT, SYNC, TIME
-        raise FrameError("unknown_id", f"0x{arbitration_id:03X} "
-                                       f"{f'({what} of node {node}) ' if what else ''}"
-                                       f"is not in {self.dbc_path.name}")
+        if node:
+            what = NODE_FUNCTIONS.get(function)
+            where = f"({what} of node {node}) " if what else ""
+        else:
+            what = BROADCAST.get(arbitration_id)
+            where = f"({what}) " if what else ""
+        raise FrameError("unknown_id", f"0x{arbitration_id:03X} {where}is not in "
+                                       f"{self.dbc_path.name}")
 

@@ -8,7 +8,7 @@ drive profile's ID scheme is its own decoder (``sarcd.inspect.profiles``); this 
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
@@ -72,7 +72,10 @@ class Decoder(Interface):
     DEFAULT_DBC: ClassVar[Path]
     messages: Mapping[str, MessageLayout]
 
-    def __init__(self, dbc_path: str | Path = ...) -> None: ...
+    def __init__(self, dbc_path: str | Path = ...,
+                 own_nodes: Collection[int] | None = None) -> None:
+        """``own_nodes``: the session's axes, where sarcd's own frames may come from (None:
+        any node)."""
 
     def __call__(self, msg: can.Message) -> Decoded: ...
 
@@ -119,9 +122,13 @@ def decode(proto: Protocol, msg: can.Message) -> Decoded:
 
 
 class NativeDecoder:
+    """sarcd's own ID scheme, in which its telemetry is one message among the others: every
+    node's is decoded, ``own_nodes`` or not."""
+
     DEFAULT_DBC = DEFAULT_DBC
 
-    def __init__(self, dbc_path: str | Path = DEFAULT_DBC) -> None:
+    def __init__(self, dbc_path: str | Path = DEFAULT_DBC,
+                 own_nodes: Collection[int] | None = None) -> None:
         self.proto = Protocol(dbc_path)
         self.messages = self.proto.messages
 

@@ -4,7 +4,8 @@ decoder here and one registry line."""
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from abc import ABC, abstractmethod
+from collections.abc import Collection, Mapping
 from pathlib import Path
 from typing import ClassVar
 from typing import Protocol as Interface
@@ -20,18 +21,24 @@ from sarcd.inspect.decode import Decoded, Decoder, NativeDecoder, decode, explai
 class OwnFrames:
     """sarcd's own frames on a drive profile's bus: the telemetry (and the ControllerStatus
     heartbeat) the daemon sends in every profile, in the native ID scheme. Their IDs are also
-    valid IDs of the profile (CANopen heartbeats of nodes 16..63, ODrive commands of nodes 56
-    and 57), so a frame counts as ours only if it fits the native message whole."""
+    valid IDs of the profile (CANopen heartbeats of nodes 16..63, ODrive nodes 56 and 57), so
+    a frame counts as ours only if it fits the native message whole, and, given the nodes of
+    the session's axes (``--config``), only on those. The fit tells a 1-byte CANopen heartbeat
+    from an 8-byte ControllerStatus; an ODrive of node 56 or 57 on a bus sarcdump knows no
+    axes of is taken for sarcd's."""
 
     NAMES = (STATUS, *TELEMETRY)
 
-    def __init__(self) -> None:
+    def __init__(self, nodes: Collection[int] | None = None) -> None:
         self.proto = native_protocol()
         self.messages: dict[str, MessageLayout] = {n: self.proto[n] for n in self.NAMES}
+        self.nodes = None if nodes is None else frozenset(nodes)
 
     def __call__(self, msg: can.Message) -> Decoded | None:
         d = decode(self.proto, msg)
-        return d if d.error is None and d.name in self.messages else None
+        if d.error is not None or d.name not in self.messages:
+            return None
+        return d if self.nodes is None or d.node in self.nodes else None
 
 
 class IdScheme(Interface):
@@ -42,19 +49,18 @@ class IdScheme(Interface):
     def identify(self, arbitration_id: int) -> tuple[MessageLayout, int | None]: ...
 
 
-class ProfileDecoder:
+class ProfileDecoder(ABC):
     """A drive profile's frames in its own ID scheme, with sarcd's telemetry among them."""
 
     DEFAULT_DBC: ClassVar[Path]
-    REMOTE: ClassVar[bool] = False  # whether a remote frame is one of the profile's requests
 
-    def __init__(self, proto: IdScheme) -> None:
-        self.own = OwnFrames()
+    def __init__(self, proto: IdScheme, own_nodes: Collection[int] | None) -> None:
+        self.own = OwnFrames(own_nodes)
         self.scheme = proto
         self.messages = {**proto.messages, **self.own.messages}
 
     def __call__(self, msg: can.Message) -> Decoded:
-        bad = not_data(msg, remote=self.REMOTE)
+        bad = not_data(msg, remote=msg.is_remote_frame and self.is_request(msg))
         if bad is not None:
             return bad
         ours = self.own(msg)  # never a remote frame: sarcd sends none
@@ -66,27 +72,40 @@ class ProfileDecoder:
             return Decoded(msg, error=exc.kind, detail=exc.detail)
         if msg.is_remote_frame:
             return Decoded(msg, layout.name, node)
-        d = explained(msg, layout, node)
-        if d.error is None:
-            self.label(d)
-        return d
+        return self.explain(msg, layout, node)
 
-    def label(self, d: Decoded) -> None:
-        """Names for values that the DBC's value tables cannot give."""
+    @abstractmethod
+    def is_request(self, msg: can.Message) -> bool:
+        """Whether a remote frame is one the profile uses (else it is shown as an error)."""
+
+    def explain(self, msg: can.Message, layout: MessageLayout, node: int | None) -> Decoded:
+        return explained(msg, layout, node)
 
 
 class Cia402Decoder(ProfileDecoder):
-    """CANopen COB-IDs (function code + 7-bit node) over ``dbc/cia402.dbc``."""
+    """CANopen COB-IDs (function code + 7-bit node) over ``dbc/cia402.dbc``; a remote frame
+    at a node's heartbeat COB-ID is node guarding's request."""
 
     DEFAULT_DBC = cia402.DBC_PATH
 
-    def __init__(self, dbc_path: str | Path = DEFAULT_DBC) -> None:
+    def __init__(self, dbc_path: str | Path = DEFAULT_DBC,
+                 own_nodes: Collection[int] | None = None) -> None:
         self.proto = cia402.Cia402Protocol(dbc_path)
-        super().__init__(self.proto)
+        super().__init__(self.proto, own_nodes)
 
-    def label(self, d: Decoded) -> None:
-        if "Index" in d.values:  # an SDO's object, as CiA 301 writes it
+    def is_request(self, msg: can.Message) -> bool:
+        cob = msg.arbitration_id
+        return cob & ~cia402.NODE_MASK == cia402.HEARTBEAT and cob & cia402.NODE_MASK != 0
+
+    def explain(self, msg: can.Message, layout: MessageLayout, node: int | None) -> Decoded:
+        if layout.name == "SYNC" and len(msg.data) == 1:
+            # A SYNC producer with a counter (0x1019 set) adds one byte, 1..the overflow.
+            return Decoded(msg, layout.name, None, {"SyncCounter": msg.data[0]},
+                           {"SyncCounter": ""})
+        d = super().explain(msg, layout, node)
+        if d.error is None and "Index" in d.values:  # an SDO's object, as CiA 301 writes it
             d.labels["Index"] = f"0x{int(d.values['Index']):04X}"
+        return d
 
 
 class ODriveDecoder(ProfileDecoder):
@@ -94,18 +113,29 @@ class ODriveDecoder(ProfileDecoder):
     frame is a request (the host's Get_Encoder_Estimates poll), not an error."""
 
     DEFAULT_DBC = odrive.DBC_PATH
-    REMOTE = True
     # Signals whose value table is ODrive.Error's flags: a value is several at once, "A|B".
     FLAGS = ("Axis_Error", "Active_Errors", "Disarm_Reason")
 
-    def __init__(self, dbc_path: str | Path = DEFAULT_DBC) -> None:
+    def __init__(self, dbc_path: str | Path = DEFAULT_DBC,
+                 own_nodes: Collection[int] | None = None) -> None:
         self.proto = odrive.ODriveProtocol(dbc_path)
-        super().__init__(self.proto)
+        try:
+            self.proto.error_names(0)
+        except (KeyError, StopIteration) as exc:
+            raise ValueError(f"{dbc_path}: no ODrive.Error value table on "
+                             "Heartbeat.Axis_Error (NONE at 0), which names the error flags"
+                             ) from exc
+        super().__init__(self.proto, own_nodes)
 
-    def label(self, d: Decoded) -> None:
+    def is_request(self, msg: can.Message) -> bool:
+        return True
+
+    def explain(self, msg: can.Message, layout: MessageLayout, node: int | None) -> Decoded:
+        d = super().explain(msg, layout, node)
         for name in self.FLAGS:
-            if name in d.values:
+            if d.error is None and name in d.values:
                 d.labels[name] = self.proto.error_names(int(d.values[name]))
+        return d
 
 
 DECODERS: dict[str, type[Decoder]] = {

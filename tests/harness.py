@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import can
 import numpy as np
@@ -23,7 +24,7 @@ from sarcd.frames.native import Protocol
 
 __all__ = ["ADAPTIVE_AFTERMATH", "PATIENCE_S", "PROTO", "STALL_S", "TOLERANT_DRIVE", "Spy",
            "daemon", "daemon_config", "drive", "drives", "loaded_bound", "new_channel",
-           "settled_rms", "settled_rows", "wait_until"]
+           "ran_clean", "run_report", "settled_rms", "settled_rows", "wait_until"]
 
 PROTO = Protocol()
 
@@ -135,3 +136,24 @@ def tracking_judged(share: float, summary: dict, host: bool = False) -> bool:
     and, unless ``host`` (whose bound leaves room for any load seen), fewer than OVERLOADED of
     its slots overrun."""
     return share >= 0.25 and (host or overran_share(summary) < OVERLOADED)
+
+
+def ran_clean(r: dict) -> bool:
+    """Whether a two-process run (sarcd.rehearsal.rig.run_pair) ended as asked: exit 0, no
+    fault, Stopped."""
+    s = r["summary"]
+    return r["sarcd_rc"] == 0 and s["faults"] == {} and s["state"] == "Stopped"
+
+
+def run_report(r: dict, tail: int = 12) -> str:
+    """What went wrong in a two-process run, for an assertion's message: how sarcd ended, its
+    counts, and the last lines both processes logged (a summary's repr is cut by pytest
+    before the fault it holds)."""
+    s = r["summary"]
+    keys = ("state", "fault", "fault_node", "fault_detail", "faults", "disarm_failed",
+            "cycles", "overruns", "skipped_slots", "missed_feedback", "bad_frames")
+    lines = [f"sarcd exit {r['sarcd_rc']}: " + ", ".join(f"{k}={s.get(k)!r}" for k in keys)]
+    for name, path in r.get("logs", {}).items():
+        text = Path(path).read_text().splitlines() if Path(path).exists() else ["(no log)"]
+        lines += [f"--- {name}, last {tail} lines of {len(text)}:", *text[-tail:]]
+    return "\n".join(lines)

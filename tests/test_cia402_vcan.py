@@ -22,7 +22,7 @@ from sarcd.cli import dump
 from sarcd.inspect.candump import parse_line
 from sarcd.rehearsal import rig
 from sarcd.results.record import read_csv
-from tests.harness import overran_share, settled_rms, tracking_judged
+from tests.harness import overran_share, ran_clean, run_report, settled_rms, tracking_judged
 from tests.test_link_twoproc import VCAN_RATE, scenario
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -36,7 +36,7 @@ def test_sarcd_over_cia402_on_vcan0_shows_sync_and_pdos_on_their_cob_ids(
         tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     r = scenario("converge_cia402", "vcan", tmp_path)
     s = r["summary"]
-    assert r["sarcd_rc"] == 0 and s["faults"] == {} and s["state"] == "Stopped", s
+    assert ran_clean(r), run_report(r)
     # The loop closes through the profile: far better than PD alone (0.13 rad). Tracking is
     # judged on the host (tests/test_link_twoproc.py, 2e-3 at 500 Hz); here each overrun adds
     # a period to the RPDO's 20 ms delay, and with a CPU hog beside the guest 52 of 199 cycles

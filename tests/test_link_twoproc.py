@@ -35,6 +35,8 @@ from tests.harness import (
     OVERLOADED,
     loaded_bound,
     overran_share,
+    ran_clean,
+    run_report,
     settled_rms,
     tracking_judged,
 )
@@ -76,7 +78,7 @@ def scenario(name: str, bus: str, tmp_path: Path) -> dict:
 def test_closed_loop_converges_over_the_profile(profile: str, tmp_path: Path) -> None:
     r = scenario(f"converge_{profile}", "netns-udp", tmp_path)
     s = r["summary"]
-    assert r["sarcd_rc"] == 0 and s["faults"] == {} and s["state"] == "Stopped", s
+    assert ran_clean(r), run_report(r)
     # The converge test's bound, on the same rows (sarc-sim: 2.4e-4 at 500 Hz; measured here
     # on the settled rows of [4, 5] s: cia402 2.3e-4, odrive 9.3e-4, its estimates streamed on
     # the drive's clock up to a period old).
@@ -96,7 +98,7 @@ def test_closed_loop_converges(bus: str, tmp_path: Path) -> None:
     r = scenario("converge", bus, tmp_path)
     rate = VCAN_RATE if bus == "vcan" else 500.0
     s = r["summary"]
-    assert r["sarcd_rc"] == 0 and s["faults"] == {}
+    assert r["sarcd_rc"] == 0 and s["faults"] == {}, run_report(r)
     # Judged on the rows of [4, 5] s clear of any stall (see tests/harness.settled_rms), when
     # a busy machine left enough of them; test_daemon_simtime.py judges the same code always.
     rms, share = settled_rms(read_csv(r["record"]), 1 / rate, since=4.0)
@@ -129,7 +131,8 @@ def test_the_pipelined_loop_converges(bus: str, tmp_path: Path) -> None:
     r = scenario("converge_pipelined", bus, tmp_path)
     rate = VCAN_RATE if bus == "vcan" else 500.0
     s = r["summary"]
-    assert r["sarcd_rc"] == 0 and s["faults"] == {} and s["pipelined"] is True, s
+    assert r["sarcd_rc"] == 0 and s["faults"] == {}, run_report(r)
+    assert s["pipelined"] is True
     rms, share = settled_rms(read_csv(r["record"]), 1 / rate, since=4.0)
     host = rate >= 200
     if tracking_judged(share, s, host):
@@ -170,7 +173,7 @@ def test_silent_drive_trips_feedback_lost(bus: str, tmp_path: Path) -> None:
 def test_injected_bad_frames_are_counted(bus: str, tmp_path: Path) -> None:
     r = scenario("bad_frames", bus, tmp_path)
     s = r["summary"]
-    assert r["sarcd_rc"] == 0 and s["faults"] == {}
+    assert r["sarcd_rc"] == 0 and s["faults"] == {}, run_report(r)
     # The receive filters keep the unknown ID out (the kernel's on SocketCAN, python-can's
     # on udp_multicast): it never reaches sarcd, so it is not counted.
     assert "unknown_id" not in s["bad_frames"]
@@ -212,7 +215,7 @@ def test_axes_on_one_bus_each_track_like_their_own_simulation(bus: str, n: int,
     r = scenario({2: "two_axes", 4: "four_axes"}[n], bus, tmp_path)
     rate = VCAN_RATE if bus == "vcan" else 500.0
     s = r["summary"]
-    assert r["sarcd_rc"] == 0 and s["faults"] == {}, s
+    assert r["sarcd_rc"] == 0 and s["faults"] == {}, run_report(r)
     nodes = [str(k) for k in range(1, n + 1)]
     overran = overran_share(s)
     # One Sync per cycle served every drive: each answered every one it saw.

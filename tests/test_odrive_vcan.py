@@ -25,7 +25,7 @@ from sarcd.frames.odrive import DBC_PATH, odrive_protocol
 from sarcd.inspect.candump import parse_line
 from sarcd.rehearsal import rig
 from sarcd.results.record import read_csv
-from tests.harness import overran_share, settled_rms, tracking_judged
+from tests.harness import overran_share, ran_clean, run_report, settled_rms, tracking_judged
 from tests.test_link_twoproc import VCAN_RATE, scenario
 
 
@@ -37,7 +37,7 @@ def test_sarcd_over_odrive_on_vcan_and_its_candump_capture_decodes(
         sampling: str, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     r = scenario("converge_odrive" + ("_rtr" if sampling == "rtr" else ""), "vcan", tmp_path)
     s = r["summary"]
-    assert r["sarcd_rc"] == 0 and s["faults"] == {} and s["state"] == "Stopped", s
+    assert ran_clean(r), run_report(r)
     # The guest misses many cycles (a bench run, streamed: 98 of 168); the check is that
     # estimates flow and the loop closes through the profile, far better than PD (0.13 rad).
     # Tracking is judged on the host, and here only on a run that kept most of its slots

@@ -184,7 +184,8 @@ def run_pair(bus: Bus, workdir: Path, duration: float, sarcd_args: Sequence[str]
     if not summary.exists():
         raise RigError(f"sarcd exited {rc} without a summary: {d.stderr()[-2000:]}")
     result = {"sarcd_rc": rc, "summary": json.loads(summary.read_text()),
-              "record": str(rec) if record else None, "bus": bus.interface}
+              "record": str(rec) if record else None, "bus": bus.interface,
+              "logs": {"sarcd": str(d.log), "drive-emulator": str(emu.log)}}
     emu_out = (workdir / "emulator.json").read_text().strip()
     result["emulator"] = json.loads(emu_out) if emu_out else {}
     return result

@@ -38,6 +38,7 @@ PATH="$PWD/.venv/bin:$PATH" timeout "$BOOT_TIMEOUT" nice -n -10 vng --run "$kern
 vng_rc=$?
 set -e
 elapsed=$(( $(date +%s) - start ))
+[ -f "$R/warm-up.line" ] && cat "$R/warm-up.line"
 [ -f "$R/pytest.txt" ] && cat "$R/pytest.txt"
 if [ ! -f "$R/rc" ]; then
     echo "vcan: FAIL, the guest did not come up or did not finish (vng exit $vng_rc, ${elapsed} s)"

@@ -57,6 +57,30 @@ def test_error_bits_are_named():
     assert p.error_names(0) == "NONE"
     assert p.error_names(0x2000020) == "DRV_FAULT|ESTOP_REQUESTED"
     assert p.error_names(0x80) == "0x80"  # a bit without a documented name
+    assert p.error_names(0x80000001) == "INITIALIZING|0x80000000"  # the top bit of 32
+
+
+# Commands 0 and 31 (none in ODrive's table) make the ends of the 11-bit ID space decodable.
+EDGES_DBC = """VERSION ""
+BS_:
+BU_: ODRIVE
+BO_ 0 First: 1 ODRIVE
+ SG_ A : 0|8@1+ (1,0) [0|255] "" Vector__XXX
+BO_ 31 Last: 1 ODRIVE
+ SG_ B : 0|8@1+ (1,0) [0|255] "" Vector__XXX
+"""
+
+
+def test_the_id_space_ends_at_0x7ff(tmp_path):
+    dbc = tmp_path / "edges.dbc"
+    dbc.write_text(EDGES_DBC)
+    p = ODriveProtocol(dbc)
+    assert p.identify(0x7FF)[0].name == "Last" and p.identify(0x7FF)[1] == 63
+    assert p.identify(0x7E0)[0].name == "First"
+    with pytest.raises(ValueError, match=r"0x800 is not in edges\.dbc"):
+        p.identify(0x800)  # node 64's "First": past 11 bits
+    with pytest.raises(KeyError, match=r"no ODrive\.Error value table"):
+        p.error_table  # noqa: B018
 
 
 f32 = st.floats(width=32, allow_nan=False)

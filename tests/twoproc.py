@@ -423,7 +423,7 @@ def main() -> int:
     if args.bus == "netns-udp":
         rig.prepare_private_namespace()
     bus = rig.VCAN if args.bus == "vcan" else rig.UDP
-    out = Path(args.out)
+    out = Path(args.out).resolve()  # the processes run in it: their paths must not be relative
     out.mkdir(parents=True, exist_ok=True)
     emu = ["--config", str(Path(args.emulator_config).resolve())] if args.emulator_config else []
     if args.sarcd_config:  # the rate flag still wins over the file

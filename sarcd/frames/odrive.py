@@ -9,7 +9,7 @@ float. Set_Input_Pos's feed-forwards are int16 in steps of 0.001, rounded to the
 
 from __future__ import annotations
 
-from functools import cache
+from functools import cache, cached_property
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -87,13 +87,24 @@ class ODriveProtocol:
                 return s.choices.get(value, str(value))
         raise KeyError(f"{message}.{signal}")
 
+    @cached_property
+    def error_table(self) -> dict[int, str]:
+        """Heartbeat.Axis_Error's value table (ODrive.Error): bit value -> name, 0 "NONE".
+        KeyError if the DBC has none."""
+        heartbeat = self.messages["Heartbeat"].signals if "Heartbeat" in self.messages else []
+        table = next((s.choices for s in heartbeat if s.name == "Axis_Error"), None)
+        if not table or 0 not in table:
+            raise KeyError(f"{self.dbc_path}: no ODrive.Error value table on "
+                           "Heartbeat.Axis_Error (NONE at 0)")
+        return dict(table)
+
     def error_names(self, bits: int) -> str:
         """Axis error bits by their ODrive.Error names, "A|B", or "NONE"."""
-        table = next(s.choices for s in self.messages["Heartbeat"].signals
-                     if s.name == "Axis_Error")
+        table = self.error_table
         if bits == 0:
             return table[0]
-        names = [table.get(1 << b, f"0x{1 << b:X}") for b in range(32) if bits >> b & 1]
+        names = [table.get(1 << b, f"0x{1 << b:X}") for b in range(bits.bit_length())
+                 if bits >> b & 1]
         return "|".join(names)
 
 

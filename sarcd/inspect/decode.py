@@ -8,7 +8,7 @@ drive profile's ID scheme is its own decoder (``sarcd.inspect.profiles``); this 
 
 from __future__ import annotations
 
-from collections.abc import Collection, Mapping
+from collections.abc import Callable, Collection, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
@@ -80,7 +80,7 @@ class Decoder(Interface):
     def __call__(self, msg: can.Message) -> Decoded: ...
 
 
-def not_data(msg: can.Message, remote: bool = False) -> Decoded | None:
+def not_data(msg: can.Message, remote: bool) -> Decoded | None:
     """What a frame no DBC message describes is (an error frame, a remote request where the
     profile has none, an extended ID: every profile here uses 11-bit IDs), or None."""
     if msg.is_error_frame:
@@ -109,16 +109,31 @@ def explained(msg: can.Message, layout: MessageLayout, node: int | None) -> Deco
                    labels)
 
 
-def decode(proto: Protocol, msg: can.Message) -> Decoded:
-    """A frame in sarcd's native ID scheme (function | 4-bit node)."""
-    bad = not_data(msg)
+class IdScheme(Interface):
+    """What a profile's protocol gives its decoder: its DBC's layouts and an ID's owner."""
+
+    messages: Mapping[str, MessageLayout]
+
+    def identify(self, arbitration_id: int) -> tuple[MessageLayout, int | None]: ...
+
+
+Explain = Callable[[can.Message, MessageLayout, "int | None"], Decoded]
+
+
+def decode(scheme: IdScheme, msg: can.Message, remote: bool = False,
+           explain: Explain = explained) -> Decoded:
+    """A frame in ``scheme``'s IDs (sarcd's native one: function | 4-bit node). ``remote``:
+    the frame is a request the profile uses (only its message and node are told)."""
+    bad = not_data(msg, remote)
     if bad is not None:
         return bad
     try:
-        codec, node = proto.identify(msg.arbitration_id)
+        layout, node = scheme.identify(msg.arbitration_id)
     except FrameError as exc:
         return Decoded(msg, error=exc.kind, detail=exc.detail)
-    return explained(msg, codec, node)
+    if msg.is_remote_frame:
+        return Decoded(msg, layout.name, node)
+    return explain(msg, layout, node)
 
 
 class NativeDecoder:

@@ -5,17 +5,16 @@ decoder here and one registry line."""
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Collection, Mapping
+from collections.abc import Collection
 from pathlib import Path
 from typing import ClassVar
-from typing import Protocol as Interface
 
 import can
 
 from sarcd.frames import cia402, odrive
-from sarcd.frames.codec import FrameError, MessageLayout
+from sarcd.frames.codec import MessageLayout
 from sarcd.frames.native import STATUS, TELEMETRY, native_protocol
-from sarcd.inspect.decode import Decoded, Decoder, NativeDecoder, decode, explained, not_data
+from sarcd.inspect.decode import Decoded, Decoder, IdScheme, NativeDecoder, decode, explained
 
 
 class OwnFrames:
@@ -41,14 +40,6 @@ class OwnFrames:
         return d if self.nodes is None or d.node in self.nodes else None
 
 
-class IdScheme(Interface):
-    """What a profile's protocol gives its decoder: its DBC's layouts and an ID's owner."""
-
-    messages: Mapping[str, MessageLayout]
-
-    def identify(self, arbitration_id: int) -> tuple[MessageLayout, int | None]: ...
-
-
 class ProfileDecoder(ABC):
     """A drive profile's frames in its own ID scheme, with sarcd's telemetry among them."""
 
@@ -56,23 +47,15 @@ class ProfileDecoder(ABC):
 
     def __init__(self, proto: IdScheme, own_nodes: Collection[int] | None) -> None:
         self.own = OwnFrames(own_nodes)
-        self.scheme = proto
+        self.proto = proto
         self.messages = {**proto.messages, **self.own.messages}
 
     def __call__(self, msg: can.Message) -> Decoded:
-        bad = not_data(msg, remote=msg.is_remote_frame and self.is_request(msg))
-        if bad is not None:
-            return bad
         ours = self.own(msg)  # never a remote frame: sarcd sends none
         if ours is not None:
             return ours
-        try:
-            layout, node = self.scheme.identify(msg.arbitration_id)
-        except FrameError as exc:
-            return Decoded(msg, error=exc.kind, detail=exc.detail)
-        if msg.is_remote_frame:
-            return Decoded(msg, layout.name, node)
-        return self.explain(msg, layout, node)
+        return decode(self.proto, msg, msg.is_remote_frame and self.is_request(msg),
+                      self.explain)
 
     @abstractmethod
     def is_request(self, msg: can.Message) -> bool:
@@ -90,8 +73,7 @@ class Cia402Decoder(ProfileDecoder):
 
     def __init__(self, dbc_path: str | Path = DEFAULT_DBC,
                  own_nodes: Collection[int] | None = None) -> None:
-        self.proto = cia402.Cia402Protocol(dbc_path)
-        super().__init__(self.proto, own_nodes)
+        super().__init__(cia402.Cia402Protocol(dbc_path), own_nodes)
 
     def is_request(self, msg: can.Message) -> bool:
         cob = msg.arbitration_id
@@ -113,19 +95,18 @@ class ODriveDecoder(ProfileDecoder):
     frame is a request (the host's Get_Encoder_Estimates poll), not an error."""
 
     DEFAULT_DBC = odrive.DBC_PATH
+    proto: odrive.ODriveProtocol
     # Signals whose value table is ODrive.Error's flags: a value is several at once, "A|B".
     FLAGS = ("Axis_Error", "Active_Errors", "Disarm_Reason")
 
     def __init__(self, dbc_path: str | Path = DEFAULT_DBC,
                  own_nodes: Collection[int] | None = None) -> None:
-        self.proto = odrive.ODriveProtocol(dbc_path)
+        proto = odrive.ODriveProtocol(dbc_path)
         try:
-            self.proto.error_names(0)
-        except (KeyError, StopIteration) as exc:
-            raise ValueError(f"{dbc_path}: no ODrive.Error value table on "
-                             "Heartbeat.Axis_Error (NONE at 0), which names the error flags"
-                             ) from exc
-        super().__init__(self.proto, own_nodes)
+            proto.error_table  # noqa: B018 (read once here: a DBC without it is refused)
+        except KeyError as exc:
+            raise ValueError(f"{exc.args[0]}, which names the error flags") from exc
+        super().__init__(proto, own_nodes)
 
     def is_request(self, msg: can.Message) -> bool:
         return True

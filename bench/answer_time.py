@@ -172,7 +172,7 @@ def against_bare_peer(bus: rig.Bus, n: int, rate: float, seconds: float,
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--axes", type=int, default=2, help="drives answering each Sync")
     ap.add_argument("--rate", type=float, default=1000.0, help="Syncs per second")
     ap.add_argument("--seconds", type=float, default=8.0, help="measured time per peer")

@@ -182,7 +182,7 @@ def placements(text: str) -> list[str]:
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--cases", nargs="+",
                     default=["1x500", "2x500", "4x500", "1x1000", "2x1000", "4x1000", "1x2000"])
     ap.add_argument("--duration", type=float, default=10.0)

@@ -57,7 +57,7 @@ def run(scn: sim.Scenario, delay: int, quantise: bool) -> dict:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--rates", default="1000,500")
     ap.add_argument("--delays", default="0,1,2")
     ap.add_argument("--json", default=str(Path(__file__).parent / "results" /

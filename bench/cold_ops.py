@@ -82,7 +82,7 @@ def measure(period: float, samples: int) -> dict[str, dict[str, float]]:
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--period", type=float, default=0.001, help="idle before each sample, s")
     ap.add_argument("--samples", type=int, default=3000)
     ap.add_argument("--cpu", type=int, default=None, help="run on this CPU (default: any)")

@@ -40,7 +40,7 @@ CASES = {
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--rate", type=float, default=250.0)
     ap.add_argument("--duration", type=float, default=3.0)
     ap.add_argument("--json", default=str(HERE / "results" / "faults.json"))

@@ -116,7 +116,7 @@ def plant_step(paper: sim.Scenario) -> dict:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--slow-duration", type=float, default=60.0, metavar="S")
     ap.add_argument("--json", default=str(HERE / "results" / "friction-models.json"))
     args = ap.parse_args()

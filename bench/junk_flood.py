@@ -150,7 +150,7 @@ def in_emulated_guest() -> bool:
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--rate", type=float, default=1000.0, help="sarcd's loop rate (Hz)")
     ap.add_argument("--duration", type=float, default=10.0)
     ap.add_argument("--junk-rate", type=float, default=1750.0, help="junk frames per second")

@@ -34,7 +34,7 @@ def run(cmd: list[str], timeout: float) -> str:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--rates", type=float, nargs="+", default=[500.0, 1000.0, 2000.0])
     ap.add_argument("--duration", type=float, default=10.0)
     ap.add_argument("--rt-priority", type=int, default=None)

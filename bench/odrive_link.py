@@ -154,7 +154,7 @@ def host(mode: str, scn: sim.Scenario, bus_kind: str, heartbeat_timeout: float) 
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=10.0)
     ap.add_argument("--rate", type=float, default=1000.0)
     ap.add_argument("--modes", nargs="+", choices=("streamed", "rtr"),

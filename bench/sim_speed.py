@@ -19,7 +19,7 @@ from sarcd.rehearsal import sim
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--json", default=str(Path(__file__).parent / "results" / "sim_speed.json"))
     args = ap.parse_args()

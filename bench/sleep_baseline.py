@@ -45,7 +45,7 @@ def measure(seconds: float, period: float = 0.001) -> dict:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--fifo", type=int, metavar="PRIO")
     ap.add_argument("--json", metavar="FILE", help="also write the figures to FILE")

@@ -186,7 +186,7 @@ def realtime(args: argparse.Namespace) -> dict:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("mode", choices=("offline", "realtime"))
     ap.add_argument("--duration", type=float)
     ap.add_argument("--rate", type=float, default=1000.0)

@@ -158,7 +158,7 @@ def bare_cycle(bus: rig.Bus, n_axes: int, rate: float, seconds: float,
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--frames", type=int, default=20000, help="frames of the per-frame loop")
     ap.add_argument("--axes", type=int, default=1)
     ap.add_argument("--rate", type=float, default=2000.0)

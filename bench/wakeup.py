@@ -111,7 +111,7 @@ def measure(trips: int = 5000, period: float = 0.0005) -> dict[str, dict]:
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--trips", type=int, default=5000)
     ap.add_argument("--rate", type=float, default=2000.0, help="round trips per second")
     ap.add_argument("--fifo", type=int, metavar="PRIO",

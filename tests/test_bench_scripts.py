@@ -1,5 +1,5 @@
 """Every benchmark script starts as the README runs it (`python bench/<name>.py`), from any
-working directory: its imports resolve and its --help explains its figures.
+working directory: its imports resolve and its --help explains its figures in whole sentences.
 
 bench/cia402_pair.py once imported `bench` without putting the tree on sys.path, and failed
 before parsing its arguments when run as the README says.
@@ -34,6 +34,9 @@ def test_script_help_runs_from_outside_the_tree(script: Path, tmp_path: Path) ->
                        capture_output=True, text=True, timeout=120)
     assert p.returncode == 0, p.stderr
     assert p.stdout.startswith("usage: " + script.name), p.stdout[:200]
+    # The docstring's first paragraph, whole: its first line alone once ended mid-sentence.
+    description = p.stdout.split("\n\n")[1]
+    assert description.endswith("."), description
 
 
 def test_wakeup_round_trips_end_and_report_each_placement(tmp_path: Path) -> None:

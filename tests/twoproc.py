@@ -409,7 +409,7 @@ SCENARIOS = {"converge": converge, "converge_pipelined": converge_pipelined,
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("scenario", choices=sorted(SCENARIOS))
     ap.add_argument("--bus", choices=("vcan", "netns-udp"), required=True)
     ap.add_argument("--out", required=True)
